@@ -1,0 +1,71 @@
+//! Small dense helpers shared by the model builders (3-vectors, 3×3 matrices, pseudo-inverse).
+
+use faer::linalg::solvers::DenseSolveCore;
+use faer::Mat;
+
+pub type V3 = [f64; 3];
+pub type M3 = [[f64; 3]; 3];
+
+pub fn cross(a: V3, b: V3) -> V3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+pub fn sub(a: V3, b: V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+pub fn scale(k: f64, a: V3) -> V3 {
+    [k * a[0], k * a[1], k * a[2]]
+}
+
+pub fn add(a: V3, b: V3) -> V3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+pub fn mat_vec(m: &M3, v: V3) -> V3 {
+    [
+        m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
+        m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+        m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2],
+    ]
+}
+
+pub fn det3(m: &M3) -> f64 {
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+}
+
+/// Inverse by the adjugate; the caller guarantees a well-conditioned matrix (an inertia tensor
+/// that passed the positive-definiteness check).
+pub fn inv3(m: &M3) -> M3 {
+    let d = det3(m);
+    let c =
+        |r0: usize, c0: usize, r1: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
+    [
+        [c(1, 1, 2, 2) / d, -c(0, 1, 2, 2) / d, c(0, 1, 1, 2) / d],
+        [-c(1, 0, 2, 2) / d, c(0, 0, 2, 2) / d, -c(0, 0, 1, 2) / d],
+        [c(1, 0, 2, 1) / d, -c(0, 0, 2, 1) / d, c(0, 0, 1, 1) / d],
+    ]
+}
+
+/// Moore–Penrose pseudo-inverse of a full-row-rank wide matrix, B⁺ = Bᵀ(BBᵀ)⁻¹: the
+/// minimum-norm effector command that produces a demanded effect. Returns `None` when BBᵀ
+/// is singular (an axis no effector can reach).
+pub fn right_pseudo_inverse(b: &Mat<f64>) -> Option<Mat<f64>> {
+    let bbt = b * b.transpose();
+    let n = bbt.nrows();
+    // Rank check relative to the largest diagonal entry, before inverting.
+    let lu = bbt.partial_piv_lu();
+    let inv = lu.inverse();
+    let scale = (0..n).map(|i| bbt[(i, i)].abs()).fold(0.0, f64::max);
+    let id_err = (&bbt * &inv - Mat::<f64>::identity(n, n)).norm_max();
+    if !(scale > 0.0) || !inv.norm_max().is_finite() || id_err > 1e-8 {
+        return None;
+    }
+    Some((b.transpose() * &inv).to_owned())
+}
