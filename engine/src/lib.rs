@@ -15,6 +15,7 @@
 
 pub mod input;
 pub mod linalg;
+pub mod margins;
 pub mod modes;
 pub mod plant;
 pub mod ss;

@@ -1,6 +1,5 @@
 //! Small dense helpers shared by the model builders (3-vectors, 3×3 matrices, pseudo-inverse).
 
-use faer::linalg::solvers::DenseSolveCore;
 use faer::Mat;
 
 pub type V3 = [f64; 3];
@@ -57,15 +56,42 @@ pub fn inv3(m: &M3) -> M3 {
 /// minimum-norm effector command that produces a demanded effect. Returns `None` when BBᵀ
 /// is singular (an axis no effector can reach).
 pub fn right_pseudo_inverse(b: &Mat<f64>) -> Option<Mat<f64>> {
-    let bbt = b * b.transpose();
-    let n = bbt.nrows();
-    // Rank check relative to the largest diagonal entry, before inverting.
-    let lu = bbt.partial_piv_lu();
-    let inv = lu.inverse();
-    let scale = (0..n).map(|i| bbt[(i, i)].abs()).fold(0.0, f64::max);
-    let id_err = (&bbt * &inv - Mat::<f64>::identity(n, n)).norm_max();
-    if !(scale > 0.0) || !inv.norm_max().is_finite() || id_err > 1e-8 {
+    let (r, c) = (b.nrows(), b.ncols());
+    // BBᵀ is tiny (3×3 or 4×4 for mixing): Gauss–Jordan with partial pivoting in place.
+    let mut g = vec![vec![0.0; 2 * r]; r];
+    for i in 0..r {
+        for j in 0..r {
+            g[i][j] = (0..c).map(|k| b[(i, k)] * b[(j, k)]).sum();
+        }
+        g[i][r + i] = 1.0;
+    }
+    let scale = (0..r).map(|i| g[i][i].abs()).fold(0.0, f64::max);
+    if !(scale > 0.0 && scale.is_finite()) {
         return None;
     }
-    Some((b.transpose() * &inv).to_owned())
+    for col in 0..r {
+        let piv = (col..r).max_by(|&x, &y| g[x][col].abs().total_cmp(&g[y][col].abs()))?;
+        // A pivot below 1e-12 of the largest diagonal entry: an axis no effector can reach.
+        if g[piv][col].abs() <= 1e-12 * scale {
+            return None;
+        }
+        g.swap(col, piv);
+        let p = g[col][col];
+        for x in g[col].iter_mut() {
+            *x /= p;
+        }
+        for i in 0..r {
+            if i != col {
+                let f = g[i][col];
+                if f != 0.0 {
+                    for j in 0..2 * r {
+                        g[i][j] -= f * g[col][j];
+                    }
+                }
+            }
+        }
+    }
+    Some(Mat::from_fn(c, r, |i, j| {
+        (0..r).map(|k| b[(k, i)] * g[k][r + j]).sum()
+    }))
 }

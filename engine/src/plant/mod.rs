@@ -415,8 +415,6 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     }
     // Tail-wags-dog: the surface CG accelerates along ê×(−x̂) by l·δ̈; the body feels the
     // reaction force, and the reaction torque −I_h δ̈ ê about the hinge.
-    let mut twd_force: Vec<Option<[Row; 3]>> = vec![None; ns];
-    let mut twd_torque: Vec<Option<[Row; 3]>> = vec![None; ns];
     if opts.tail_wags_dog {
         for (k, s) in v.surfaces.iter().enumerate() {
             let Some(dd) = &delta_acc[k] else { continue };
@@ -431,8 +429,6 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
                 moment[i].axpy(1.0, &tq[i]);
             }
             add_cross(&mut moment, sub(s.hinge_ft, t.cg), &f);
-            twd_force[k] = Some(f);
-            twd_torque[k] = Some(tq);
         }
     }
 
@@ -496,6 +492,8 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
 
     // --- flex ---------------------------------------------------------------------------------
     let node = |name: &str| v.flex.node_index(name).expect("validated at parse time");
+    let surface_node: Vec<usize> = v.surfaces.iter().map(|s| node(&s.node)).collect();
+    let jet_node: Vec<usize> = v.thrusters.iter().map(|j| node(&j.node)).collect();
     let mut eta_ddot = Vec::with_capacity(nm);
     for (i, mode) in v.flex.modes.iter().take(nm).enumerate() {
         let w = mode.frequency_rad_s * v.flex.frequency_scale;
@@ -505,20 +503,29 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
         r.x[ie] = -w * w;
         r.x[ied] = -2.0 * mode.damping * w;
         let inv_m = 1.0 / mode.generalised_mass_slug;
+        // Generalised force of each surface: its aero force at the hinge (∝ δ) and, with
+        // tail-wags-dog, the reaction force and torque (∝ δ̈), projected on the mode shape.
         for (k, s) in v.surfaces.iter().enumerate() {
-            let sh = mode.shape[node(&s.node)];
-            for ax in 0..3 {
-                r.axpy(inv_m * sh[ax], &aero_force_of_surface(&t, s, &delta[k], ax));
-                if let Some(f) = &twd_force[k] {
-                    r.axpy(inv_m * sh[ax], &f[ax]);
-                }
-                if let Some(tq) = &twd_torque[k] {
-                    r.axpy(inv_m * sh[3 + ax], &tq[ax]);
-                }
+            let sh = mode.shape[surface_node[k]];
+            let f = [-t.qs * s.ca_delta, t.qs * s.cy_delta, t.qs * s.cz_delta];
+            r.axpy(
+                inv_m * (sh[0] * f[0] + sh[1] * f[1] + sh[2] * f[2]),
+                &delta[k],
+            );
+            if let (true, Some(dd)) = (opts.tail_wags_dog, &delta_acc[k]) {
+                let e = s.hinge_axis();
+                let dir = cross(e, [-1.0, 0.0, 0.0]);
+                let gen: f64 = (0..3)
+                    .map(|ax| {
+                        -s.mass_slug * s.arm_ft * dir[ax] * sh[ax]
+                            - s.inertia_slug_ft2 * e[ax] * sh[3 + ax]
+                    })
+                    .sum();
+                r.axpy(inv_m * gen, dd);
             }
         }
-        for (k, j) in v.thrusters.iter().enumerate() {
-            let sh = mode.shape[node(&j.node)];
+        for (k, _) in v.thrusters.iter().enumerate() {
+            let sh = mode.shape[jet_node[k]];
             r.u[u_thr(k)] += inv_m
                 * (sh[0] * jet_force[k][0] + sh[1] * jet_force[k][1] + sh[2] * jet_force[k][2]);
         }
@@ -689,14 +696,6 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
         },
         mixing: mix,
     })
-}
-
-/// The aerodynamic force of one surface along `axis`, as it acts at the hinge node.
-fn aero_force_of_surface(t: &Trim, s: &crate::vehicle::Surface, delta: &Row, axis: usize) -> Row {
-    let k = [-t.qs * s.ca_delta, t.qs * s.cy_delta, t.qs * s.cz_delta][axis];
-    let mut r = Row::zeros(delta.x.len(), delta.u.len());
-    r.axpy(k, delta);
-    r
 }
 
 /// out += arm × F (rows).
