@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Runs the whole test suite: prepares the Python oracles (numpy, scipy, python-control) in a
+# virtual environment once, then `cargo test --workspace`. An oracle that cannot run fails its
+# test; nothing is skipped.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+venv="${DISPERSE_VENV:-$HOME/.cache/disperse/venv}"
+req=tests/oracles/requirements.txt
+stamp="$venv/.requirements"
+if [ ! -x "$venv/bin/python" ] || ! cmp -s "$req" "$stamp"; then
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install --quiet --disable-pip-version-check -r "$req"
+  cp "$req" "$stamp"
+fi
+export DISPERSE_PYTHON="$venv/bin/python"
+"$DISPERSE_PYTHON" -c "import numpy, scipy, control; print('oracles: numpy', numpy.__version__, 'scipy', scipy.__version__, 'control', control.__version__)"
+exec cargo test --workspace "$@"
