@@ -34,6 +34,28 @@ enum Command {
     },
     /// Write a model for other tools (python-control, MATLAB, scipy) to check.
     Export(ExportArgs),
+    /// Design the controller at the nominal point and analyse the closed loop: eigenvalues
+    /// per configuration and loop-at-a-time margins of every loop.
+    Analyze(AnalyzeArgs),
+}
+
+#[derive(clap::Args)]
+struct AnalyzeArgs {
+    /// A vehicle file, or builtin:NAME.
+    #[arg(long, default_value = "builtin:shuttle-entry")]
+    vehicle: String,
+    /// Rigid body only (no flex, actuators or sensor dynamics; no flex filters).
+    #[arg(long)]
+    rigid: bool,
+    /// Delay form for the margins.
+    #[arg(long, value_enum, default_value = "exact")]
+    delays: Delays,
+    /// Print machine-readable JSON.
+    #[arg(long)]
+    json: bool,
+    /// Analysis grid density (points per decade, before resonance clustering).
+    #[arg(long, default_value_t = 60)]
+    per_decade: usize,
 }
 
 #[derive(Subcommand)]
@@ -59,6 +81,8 @@ enum What {
     Plant,
     /// The rigid body alone (no flex, actuators or sensor dynamics).
     Rigid,
+    /// One broken loop (--config, --loop) of the closed-loop system, SISO, Padé delays.
+    Loop,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -86,6 +110,15 @@ struct ExportArgs {
     format: Format,
     #[arg(long, value_enum, default_value = "pade")]
     delays: Delays,
+    /// With --what loop: the configuration (aero_only, rcs_only, blended).
+    #[arg(long)]
+    config: Option<String>,
+    /// With --what loop: the break point (roll_aero, pitch_aero, yaw_aero, roll_rcs, pitch_rcs, yaw_rcs, nz_rcs).
+    #[arg(long = "loop")]
+    loop_name: Option<String>,
+    /// With --what loop: the rigid-body model (no flex, actuators, sensors, flex filters).
+    #[arg(long)]
+    rigid: bool,
     /// Output file.
     #[arg(long)]
     out: PathBuf,
@@ -215,30 +248,90 @@ fn provenance_counts(spec: &str) -> Result<(usize, usize)> {
 
 fn export(args: &ExportArgs) -> Result<()> {
     let v = load_vehicle(&args.vehicle)?;
-    let mut opts = match args.what {
-        What::Plant => PlantOptions::from_vehicle(&v),
-        What::Rigid => PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination),
-    };
-    opts.delays = match args.delays {
+    let delays = match args.delays {
         Delays::Pade => DelayModel::Pade,
         Delays::Exact => DelayModel::Exact,
     };
-    let plant = build_plant(&v, &opts).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
-    let file = std::fs::File::create(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut w = std::io::BufWriter::new(file);
-    match args.format {
-        Format::Json => {
+    let (ss, extra) = match args.what {
+        What::Plant | What::Rigid => {
+            let mut opts = match args.what {
+                What::Rigid => {
+                    PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination)
+                }
+                _ => PlantOptions::from_vehicle(&v),
+            };
+            opts.delays = delays;
+            let plant =
+                build_plant(&v, &opts).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
             let extra = json!({ "vehicle": v.name, "time_domain": "continuous", "mixing": {
                 "ksmix": mat_rows(&plant.mixing.ksmix), "kjmix": mat_rows(&plant.mixing.kjmix),
                 "surface_effect": mat_rows(&plant.mixing.surface_effect), "jet_effect": mat_rows(&plant.mixing.jet_effect),
             }});
-            serde_json::to_writer(
-                &mut w,
-                &disperse_reports::export::state_space_json(&plant.ss, extra),
-            )?;
+            (plant.ss, extra)
         }
-        Format::Npz => disperse_reports::export::write_npz(&plant.ss, &[], &mut w)?,
+        What::Loop => {
+            use disperse_engine::control::{Config, LoopId};
+            let cfg_name = args
+                .config
+                .as_deref()
+                .context("--what loop needs --config (aero_only, rcs_only, blended)")?;
+            let cfg = Config::from_name(cfg_name).ok_or_else(|| BadInput(InputError {
+                file: "--config".into(), line: 0, key: String::new(),
+                message: format!("unknown configuration `{cfg_name}`; expected aero_only, rcs_only or blended"),
+            }))?;
+            let loop_name = args
+                .loop_name
+                .as_deref()
+                .context("--what loop needs --loop")?;
+            let lp = LoopId::from_name(loop_name)
+                .filter(|l| cfg.loops().contains(l))
+                .ok_or_else(|| {
+                    BadInput(InputError {
+                        file: "--loop".into(),
+                        line: 0,
+                        key: String::new(),
+                        message: format!(
+                            "`{loop_name}` is not a loop of {cfg_name}; its loops are {}",
+                            cfg.loops()
+                                .iter()
+                                .map(|l| l.name())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                    })
+                })?;
+            if delays == DelayModel::Exact {
+                bail!("a broken loop is exported as one state-space system: use --delays pade");
+            }
+            let design = disperse_engine::control::design(&v)
+                .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
+            let popts = if args.rigid {
+                PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination)
+            } else {
+                PlantOptions::from_vehicle(&v)
+            };
+            let plant =
+                build_plant(&v, &popts).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+            let ctrl = disperse_engine::control::controller_ss(&design, !args.rigid);
+            let others: Vec<LoopId> = cfg.loops().into_iter().filter(|&l| l != lp).collect();
+            let ss = disperse_engine::control::open_loop_ss(&plant, &ctrl, &others, lp);
+            let extra = json!({
+                "vehicle": v.name, "time_domain": "continuous", "config": cfg.name(), "loop": lp.name(),
+                "closed_loops": others.iter().map(|l| l.name()).collect::<Vec<_>>(),
+                "convention": "L(s) from the demand injected at the break point to minus the demand the controller computes; the loop closes with negative feedback through L (1 + L = 0)",
+            });
+            (ss, extra)
+        }
+    };
+    let file = std::fs::File::create(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    match args.format {
+        Format::Json => serde_json::to_writer(
+            &mut w,
+            &disperse_reports::export::state_space_json(&ss, extra),
+        )?,
+        Format::Npz => disperse_reports::export::write_npz(&ss, &[], &mut w)?,
     }
     use std::io::Write;
     w.flush()
@@ -246,10 +339,128 @@ fn export(args: &ExportArgs) -> Result<()> {
     eprintln!(
         "wrote {} ({} states, {} inputs, {} outputs)",
         args.out.display(),
-        plant.ss.nx(),
-        plant.ss.nu(),
-        plant.ss.ny()
+        ss.nx(),
+        ss.nu(),
+        ss.ny()
     );
+    Ok(())
+}
+
+fn opt(x: Option<f64>) -> serde_json::Value {
+    x.map_or(serde_json::Value::Null, |v| json!(v))
+}
+
+fn fmt_opt(x: Option<f64>, prec: usize) -> String {
+    x.map_or("-".into(), |v| format!("{v:.prec$}"))
+}
+
+fn analyze(args: &AnalyzeArgs) -> Result<()> {
+    use disperse_engine::analysis::{analyze_case, AnalysisOptions};
+    let v = load_vehicle(&args.vehicle)?;
+    let design = disperse_engine::control::design(&v)
+        .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
+    let mut opts = AnalysisOptions {
+        per_decade: args.per_decade,
+        ..AnalysisOptions::default()
+    };
+    opts.margin_delays = match args.delays {
+        Delays::Pade => DelayModel::Pade,
+        Delays::Exact => DelayModel::Exact,
+    };
+    if args.rigid {
+        opts.plant = Some(PlantOptions::rigid(
+            v.options.rate_axes,
+            v.options.turn_coordination,
+        ));
+        opts.flex_filters = false;
+    }
+    let a =
+        analyze_case(&v, &design, &opts).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    if args.json {
+        let out = json!({
+            "vehicle": v.name,
+            "model": if args.rigid { "rigid" } else { "full" },
+            "states": a.states,
+            "eigen": a.eigen.iter().map(|e| json!({
+                "config": e.config.name(), "stable": e.stable, "max_real": e.max_real,
+                "min_zeta": e.min_zeta, "min_zeta_wn_rad_s": e.min_zeta_wn_rad_s,
+                "neutral_states": e.neutral_states,
+                "eigenvalues": e.eigenvalues.iter().map(|z| [z.re, z.im]).collect::<Vec<_>>(),
+            })).collect::<Vec<_>>(),
+            "margins": a.loops.iter().map(|l| { let m = &l.margins; json!({
+                "config": l.config.name(), "loop": l.lp.name(),
+                "gm_low_db": opt(m.gm_low_db), "gm_low_freq_rad_s": opt(m.gm_low_freq_rad_s),
+                "gm_high_db": opt(m.gm_high_db), "gm_high_freq_rad_s": opt(m.gm_high_freq_rad_s),
+                "pm_deg": opt(m.pm_deg), "pm_freq_rad_s": opt(m.pm_freq_rad_s), "dm_s": opt(m.dm_s),
+                "flex_gm_db": opt(m.flex_gm_db),
+                "crossovers": m.crossovers.iter().map(|c| json!({
+                    "kind": match c.kind { disperse_engine::margins::CrossoverKind::Gain => "gain", disperse_engine::margins::CrossoverKind::Phase => "phase" },
+                    "freq_rad_s": c.freq_rad_s, "margin": c.margin,
+                })).collect::<Vec<_>>(),
+            })}).collect::<Vec<_>>(),
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!(
+        "{}: {} ({} closed-loop states)",
+        args.vehicle,
+        if args.rigid {
+            "rigid body"
+        } else {
+            "full model"
+        },
+        a.states
+    );
+    println!("\nclosed-loop eigenvalues");
+    println!(
+        "  {:<10} {:>7} {:>12} {:>10} {:>12}",
+        "config", "stable", "max_real", "min_zeta", "at_wn_rad_s"
+    );
+    for e in &a.eigen {
+        println!(
+            "  {:<10} {:>7} {:>12.5} {:>10.4} {:>12.4}",
+            e.config.name(),
+            e.stable,
+            e.max_real,
+            e.min_zeta,
+            e.min_zeta_wn_rad_s
+        );
+    }
+    println!("\nloop-at-a-time margins (other loops of the configuration closed; '-' = none)");
+    println!(
+        "  {:<10} {:<11} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9}  crossovers (gain: PM deg, phase: GM dB)",
+        "config", "loop", "gm_low", "at", "gm_high", "at", "pm_deg", "at", "dm_s", "flex_gm"
+    );
+    for l in &a.loops {
+        let m = &l.margins;
+        let xs: Vec<String> = m
+            .crossovers
+            .iter()
+            .map(|c| match c.kind {
+                disperse_engine::margins::CrossoverKind::Gain => {
+                    format!("g@{:.4}:{:.1}", c.freq_rad_s, c.margin)
+                }
+                disperse_engine::margins::CrossoverKind::Phase => {
+                    format!("p@{:.4}:{:.1}", c.freq_rad_s, c.margin)
+                }
+            })
+            .collect();
+        println!(
+            "  {:<10} {:<11} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9}  {}",
+            l.config.name(),
+            l.lp.name(),
+            fmt_opt(m.gm_low_db, 2),
+            fmt_opt(m.gm_low_freq_rad_s, 4),
+            fmt_opt(m.gm_high_db, 2),
+            fmt_opt(m.gm_high_freq_rad_s, 4),
+            fmt_opt(m.pm_deg, 1),
+            fmt_opt(m.pm_freq_rad_s, 4),
+            fmt_opt(m.dm_s, 3),
+            fmt_opt(m.flex_gm_db, 2),
+            xs.join(" ")
+        );
+    }
     Ok(())
 }
 
@@ -275,6 +486,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Export(args) => export(&args),
+        Command::Analyze(args) => analyze(&args),
     }
 }
 

@@ -13,10 +13,14 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod analysis;
+pub mod control;
+pub mod describing;
 pub mod input;
 pub mod linalg;
 pub mod margins;
 pub mod modes;
 pub mod plant;
+pub mod riccati;
 pub mod ss;
 pub mod vehicle;

@@ -43,32 +43,41 @@ impl StateSpace {
     }
 
     /// G(jω) = C (jωI − A)⁻¹ B + D, with the output delays applied. A dense complex LU per
-    /// frequency: simple and accurate; batched analyses use the Hessenberg path in `kernels`.
+    /// frequency: simple and accurate; batched analyses use structured paths.
     pub fn freq_response(&self, w: f64) -> Mat<c64> {
+        let all: Vec<usize> = (0..self.ny()).collect();
+        self.freq_response_rows(w, &all)
+    }
+
+    /// The rows `rows` of G(jω), computed as (C_rows (jωI − A)⁻¹) B: one solve with as many
+    /// right-hand sides as selected outputs.
+    pub fn freq_response_rows(&self, w: f64, rows: &[usize]) -> Mat<c64> {
         let n = self.nx();
-        let (ny, nu) = (self.ny(), self.nu());
-        let mut g = Mat::<c64>::from_fn(ny, nu, |i, j| c64::new(self.d[(i, j)], 0.0));
+        let nu = self.nu();
+        let mut g = Mat::<c64>::from_fn(rows.len(), nu, |i, j| c64::new(self.d[(rows[i], j)], 0.0));
         if n > 0 {
-            let m = Mat::<c64>::from_fn(n, n, |i, j| {
-                c64::new(-self.a[(i, j)], if i == j { w } else { 0.0 })
+            // (jωI − A)ᵀ Zᵀ = C_rowsᵀ
+            let mt = Mat::<c64>::from_fn(n, n, |i, j| {
+                c64::new(-self.a[(j, i)], if i == j { w } else { 0.0 })
             });
-            let bc = Mat::<c64>::from_fn(n, nu, |i, j| c64::new(self.b[(i, j)], 0.0));
-            let x = m.partial_piv_lu().solve(&bc);
-            for i in 0..ny {
+            let ct = Mat::<c64>::from_fn(n, rows.len(), |i, j| c64::new(self.c[(rows[j], i)], 0.0));
+            let zt = mt.partial_piv_lu().solve(&ct);
+            for r in 0..rows.len() {
                 for j in 0..nu {
                     let mut acc = c64::new(0.0, 0.0);
                     for k in 0..n {
-                        acc += x[(k, j)] * self.c[(i, k)];
+                        acc += zt[(k, r)] * self.b[(k, j)];
                     }
-                    g[(i, j)] += acc;
+                    g[(r, j)] += acc;
                 }
             }
         }
-        for (i, &tau) in self.output_delay_s.iter().enumerate() {
+        for (r, &i) in rows.iter().enumerate() {
+            let tau = self.output_delay_s[i];
             if tau != 0.0 {
                 let rot = c64::new((w * tau).cos(), -(w * tau).sin());
                 for j in 0..nu {
-                    g[(i, j)] *= rot;
+                    g[(r, j)] *= rot;
                 }
             }
         }

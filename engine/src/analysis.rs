@@ -1,0 +1,294 @@
+//! One case, fully analysed: closed-loop eigenvalues per configuration and loop-at-a-time
+//! margins of every loop in every configuration.
+//!
+//! One MIMO loop-transfer response L(jω) of the fully opened system serves every loop: the
+//! loop-at-a-time response of loop i with the set S of the configuration's other loops closed
+//! is the Schur complement L_ii − L_iS (I + L_SS)⁻¹ L_Si. L(jω) is computed once per frequency
+//! (the grid and every refinement point) and shared by all 14 loop/configuration pairs.
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+
+use faer::linalg::solvers::DenseSolveCore;
+use faer::{c64, Mat};
+
+use crate::control::{
+    closed_loop, controller_ss, interconnect_parts, Config, Design, LoopId, CONFIGS,
+};
+use crate::margins::{analysis_grid, loop_margins, LoopMargins, MarginOptions};
+use crate::modes::wn_zeta;
+use crate::plant::{build_plant, DelayModel, Plant, PlantError, PlantOptions};
+use crate::ss::StateSpace;
+use crate::vehicle::Vehicle;
+
+/// How to analyse.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AnalysisOptions {
+    pub w_min_rad_s: f64,
+    pub w_max_rad_s: f64,
+    pub per_decade: usize,
+    /// Delay form for the margins: exact e^{−sτ} (default) or the Padé states of the model.
+    pub margin_delays: DelayModel,
+    /// Include the controller's flex filters.
+    pub flex_filters: bool,
+    /// Plant options (flex, actuators, sensors, …); `None` uses the vehicle file's.
+    pub plant: Option<PlantOptions>,
+}
+
+impl Default for AnalysisOptions {
+    fn default() -> Self {
+        AnalysisOptions {
+            w_min_rad_s: 1e-3,
+            w_max_rad_s: 10f64.powf(2.5),
+            per_decade: 60,
+            margin_delays: DelayModel::Exact,
+            flex_filters: true,
+            plant: None,
+        }
+    }
+}
+
+/// Closed-loop eigenvalue summary of one configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EigenSummary {
+    pub config: Config,
+    pub stable: bool,
+    pub max_real: f64,
+    /// Least damping ratio over the eigenvalues (excluding exact zeros) and its natural frequency.
+    pub min_zeta: f64,
+    pub min_zeta_wn_rad_s: f64,
+    /// Eigenvalues of the closed loop without its neutral states (see [`neutral_states`]).
+    pub eigenvalues: Vec<c64>,
+    /// States with a structurally zero eigenvalue left out of the stability test.
+    pub neutral_states: Vec<String>,
+}
+
+/// States that nothing depends on (their column of A is zero): each contributes an exact zero
+/// eigenvalue that no feedback can move, e.g. the heading ψ when no loop feeds it back. They
+/// are left out of the stability test, which is then about the dynamics that matter.
+pub fn neutral_states(a: &Mat<f64>) -> Vec<usize> {
+    (0..a.ncols())
+        .filter(|&j| (0..a.nrows()).all(|i| a[(i, j)] == 0.0))
+        .collect()
+}
+
+/// Closed-loop eigenvalues with the neutral states removed (A is block triangular in them).
+pub fn closed_loop_eigen(config: Config, cl: &StateSpace) -> Result<EigenSummary, AnalysisError> {
+    let drop = neutral_states(&cl.a);
+    let keep: Vec<usize> = (0..cl.nx()).filter(|j| !drop.contains(j)).collect();
+    let a = Mat::from_fn(keep.len(), keep.len(), |i, j| cl.a[(keep[i], keep[j])]);
+    let ev = a
+        .eigenvalues()
+        .map_err(|_| AnalysisError::Eigen(config.name()))?;
+    let mut s = summarise(config, ev);
+    s.neutral_states = drop.iter().map(|&j| cl.states[j].clone()).collect();
+    Ok(s)
+}
+
+/// Margins of one loop in one configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopResult {
+    pub config: Config,
+    pub lp: LoopId,
+    pub margins: LoopMargins,
+}
+
+/// Everything computed for one case.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CaseAnalysis {
+    pub eigen: Vec<EigenSummary>,
+    pub loops: Vec<LoopResult>,
+    pub states: usize,
+    /// Number of distinct frequencies at which L(jω) was evaluated.
+    pub frequency_points: usize,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum AnalysisError {
+    #[error(transparent)]
+    Plant(#[from] PlantError),
+    #[error("closed-loop eigenvalues of {0} did not converge")]
+    Eigen(&'static str),
+}
+
+/// Summary of a set of eigenvalues.
+pub fn summarise(config: Config, eigenvalues: Vec<c64>) -> EigenSummary {
+    let max_real = eigenvalues
+        .iter()
+        .map(|z| z.re)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (mut min_zeta, mut min_wn) = (f64::INFINITY, 0.0);
+    for z in &eigenvalues {
+        let (wn, zeta) = wn_zeta(*z);
+        if wn > 0.0 && zeta < min_zeta {
+            min_zeta = zeta;
+            min_wn = wn;
+        }
+    }
+    EigenSummary {
+        config,
+        stable: max_real < 0.0,
+        max_real,
+        min_zeta,
+        min_zeta_wn_rad_s: min_wn,
+        eigenvalues,
+        neutral_states: Vec::new(),
+    }
+}
+
+/// The pieces an analysis needs, built once per case.
+pub struct CaseModel {
+    pub plant_pade: Plant,
+    pub plant_margin: Plant,
+    pub controller: StateSpace,
+    rows: Vec<usize>,
+    mix: Mat<f64>,
+}
+
+impl CaseModel {
+    pub fn new(
+        v: &Vehicle,
+        design: &Design,
+        opts: &AnalysisOptions,
+    ) -> Result<CaseModel, AnalysisError> {
+        let mut po = opts
+            .plant
+            .clone()
+            .unwrap_or_else(|| PlantOptions::from_vehicle(v));
+        po.delays = DelayModel::Pade;
+        let plant_pade = build_plant(v, &po)?;
+        let plant_margin = if opts.margin_delays == DelayModel::Exact {
+            po.delays = DelayModel::Exact;
+            build_plant(v, &po)?
+        } else {
+            plant_pade.clone()
+        };
+        let controller = controller_ss(design, opts.flex_filters);
+        let (rows, mix) = interconnect_parts(&plant_margin, &controller);
+        Ok(CaseModel {
+            plant_pade,
+            plant_margin,
+            controller,
+            rows,
+            mix,
+        })
+    }
+
+    /// L(jω) with every loop open (7×7).
+    pub fn loop_transfer(&self, w: f64) -> Mat<c64> {
+        crate::control::loop_transfer(
+            &self.plant_margin,
+            &self.controller,
+            &self.rows,
+            &self.mix,
+            w,
+        )
+    }
+}
+
+/// Loop-at-a-time response of `lp` with `closed` (not containing `lp`) closed, from L(jω).
+pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
+    let i = lp.index();
+    let s: Vec<usize> = closed
+        .iter()
+        .map(|c| c.index())
+        .filter(|&c| c != i)
+        .collect();
+    if s.is_empty() {
+        return l[(i, i)];
+    }
+    let k = s.len();
+    let m = Mat::<c64>::from_fn(k, k, |a, b| {
+        l[(s[a], s[b])]
+            + if a == b {
+                c64::new(1.0, 0.0)
+            } else {
+                c64::new(0.0, 0.0)
+            }
+    });
+    let col = Mat::<c64>::from_fn(k, 1, |a, _| l[(s[a], i)]);
+    let x = m.partial_piv_lu().inverse() * &col;
+    let mut acc = l[(i, i)];
+    for a in 0..k {
+        acc -= l[(i, s[a])] * x[(a, 0)];
+    }
+    acc
+}
+
+/// The full analysis of one case.
+pub fn analyze_case(
+    v: &Vehicle,
+    design: &Design,
+    opts: &AnalysisOptions,
+) -> Result<CaseAnalysis, AnalysisError> {
+    let model = CaseModel::new(v, design, opts)?;
+    let mut eigen = Vec::with_capacity(3);
+    for cfg in CONFIGS {
+        let cl = closed_loop(&model.plant_pade, &model.controller, &cfg.loops());
+        eigen.push(closed_loop_eigen(cfg, &cl)?);
+    }
+    // Grid points cluster at every lightly damped pole: the closed-loop ones of every
+    // configuration, the open-loop flex modes and the controller's filter poles.
+    let mut resonances: Vec<c64> = eigen
+        .iter()
+        .flat_map(|e| e.eigenvalues.iter().copied())
+        .collect();
+    for m in &v.flex.modes {
+        let w = m.frequency_rad_s * v.flex.frequency_scale;
+        resonances.push(c64::new(
+            -m.damping * w,
+            w * (1.0 - m.damping * m.damping).sqrt(),
+        ));
+    }
+    if let Ok(p) = model.controller.poles() {
+        resonances.extend(p);
+    }
+    let grid = analysis_grid(
+        opts.w_min_rad_s,
+        opts.w_max_rad_s,
+        opts.per_decade,
+        &resonances,
+    );
+    let flex_lo = v
+        .flex
+        .modes
+        .first()
+        .map(|m| 0.8 * m.frequency_rad_s * v.flex.frequency_scale);
+    let mopts = MarginOptions {
+        flex_band_rad_s: flex_lo
+            .filter(|_| opts.plant.as_ref().map_or(v.options.flex, |p| p.flex))
+            .map(|lo| (lo, opts.w_max_rad_s)),
+        ..MarginOptions::default()
+    };
+    let cache: RefCell<HashMap<u64, Mat<c64>>> =
+        RefCell::new(HashMap::with_capacity(grid.len() * 2));
+    let l_at = |w: f64| -> Mat<c64> {
+        if let Some(l) = cache.borrow().get(&w.to_bits()) {
+            return l.clone();
+        }
+        let l = model.loop_transfer(w);
+        cache.borrow_mut().insert(w.to_bits(), l.clone());
+        l
+    };
+    let mut loops = Vec::with_capacity(14);
+    for cfg in CONFIGS {
+        let closed = cfg.loops();
+        for &lp in &closed {
+            let others: Vec<LoopId> = closed.iter().copied().filter(|&c| c != lp).collect();
+            let mut f = |w: f64| loop_at_a_time(&l_at(w), lp, &others);
+            let margins = loop_margins(&mut f, &grid, &mopts);
+            loops.push(LoopResult {
+                config: cfg,
+                lp,
+                margins,
+            });
+        }
+    }
+    let frequency_points = cache.borrow().len();
+    Ok(CaseAnalysis {
+        eigen,
+        loops,
+        states: model.plant_pade.ss.nx() + model.controller.nx(),
+        frequency_points,
+    })
+}

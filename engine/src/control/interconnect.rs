@@ -1,0 +1,253 @@
+//! Plant + mixing + controller, broken or closed at the seven demand break points.
+//!
+//! Sign convention: the loop transfer matrix is L(s) = −K(s)·P(s)·M, from demands injected
+//! at the break points to the demands the controller computes, so that closing a loop
+//! (injection = computed demand) is negative feedback through L: det(I + L) = 0.
+
+use faer::linalg::solvers::DenseSolveCore;
+use faer::{c64, Mat};
+
+use crate::plant::Plant;
+use crate::ss::StateSpace;
+
+/// A break point: one controller demand before the mixing logic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum LoopId {
+    RollRcs,
+    PitchRcs,
+    YawRcs,
+    NzRcs,
+    RollAero,
+    PitchAero,
+    YawAero,
+}
+
+/// The break points in controller-output order.
+pub const ALL_LOOPS: [LoopId; 7] = [
+    LoopId::RollRcs,
+    LoopId::PitchRcs,
+    LoopId::YawRcs,
+    LoopId::NzRcs,
+    LoopId::RollAero,
+    LoopId::PitchAero,
+    LoopId::YawAero,
+];
+
+impl LoopId {
+    pub fn name(self) -> &'static str {
+        match self {
+            LoopId::RollRcs => "roll_rcs",
+            LoopId::PitchRcs => "pitch_rcs",
+            LoopId::YawRcs => "yaw_rcs",
+            LoopId::NzRcs => "nz_rcs",
+            LoopId::RollAero => "roll_aero",
+            LoopId::PitchAero => "pitch_aero",
+            LoopId::YawAero => "yaw_aero",
+        }
+    }
+    pub fn index(self) -> usize {
+        ALL_LOOPS.iter().position(|&l| l == self).expect("listed")
+    }
+    pub fn from_name(s: &str) -> Option<LoopId> {
+        ALL_LOOPS.into_iter().find(|l| l.name() == s)
+    }
+    pub fn is_rcs(self) -> bool {
+        self.index() < 4
+    }
+}
+
+/// Which loops are closed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Config {
+    /// Surfaces only (RCS loops open).
+    AeroOnly,
+    /// RCS only (surface loops open).
+    RcsOnly,
+    /// Everything closed.
+    Blended,
+}
+
+pub const CONFIGS: [Config; 3] = [Config::AeroOnly, Config::RcsOnly, Config::Blended];
+
+impl Config {
+    pub fn name(self) -> &'static str {
+        match self {
+            Config::AeroOnly => "aero_only",
+            Config::RcsOnly => "rcs_only",
+            Config::Blended => "blended",
+        }
+    }
+    pub fn from_name(s: &str) -> Option<Config> {
+        CONFIGS.into_iter().find(|c| c.name() == s)
+    }
+    /// The loops this configuration closes.
+    pub fn loops(self) -> Vec<LoopId> {
+        ALL_LOOPS
+            .into_iter()
+            .filter(|l| match self {
+                Config::AeroOnly => !l.is_rcs(),
+                Config::RcsOnly => l.is_rcs(),
+                Config::Blended => true,
+            })
+            .collect()
+    }
+}
+
+/// Mixing from the seven demands to the plant inputs (throttles, surface commands; gust 0).
+pub fn demand_mixing(plant: &Plant) -> Mat<f64> {
+    let nu = plant.ss.nu();
+    let (nj, ns) = (plant.mixing.kjmix.nrows(), plant.mixing.ksmix.nrows());
+    Mat::from_fn(nu, 7, |i, j| {
+        if i < nj && j < 4 {
+            plant.mixing.kjmix[(i, j)]
+        } else if i >= nj && i < nj + ns && j >= 4 {
+            plant.mixing.ksmix[(i - nj, j - 4)]
+        } else {
+            0.0
+        }
+    })
+}
+
+/// The measured rows and the demand mixing, computed once per case for [`loop_transfer`].
+pub fn interconnect_parts(plant: &Plant, ctrl: &StateSpace) -> (Vec<usize>, Mat<f64>) {
+    (measured_rows(plant, ctrl), demand_mixing(plant))
+}
+
+/// Rows of the plant outputs the controller reads.
+pub fn measured_rows(plant: &Plant, ctrl: &StateSpace) -> Vec<usize> {
+    ctrl.inputs
+        .iter()
+        .map(|n| {
+            plant
+                .ss
+                .output(n)
+                .unwrap_or_else(|| panic!("plant lacks controller input {n}"))
+        })
+        .collect()
+}
+
+/// The closed loop with the loops in `closed` closed, as a system from the seven demand
+/// injections to the seven controller demands (states: plant, then controller). Its A is the
+/// closed-loop matrix; for loop-at-a-time analysis take input i and output i, negated.
+pub fn closed_loop(
+    plant: &Plant,
+    ctrl: &StateSpace,
+    closed: &[crate::control::LoopId],
+) -> StateSpace {
+    let p = &plant.ss;
+    let rows = measured_rows(plant, ctrl);
+    let (n, nc, nu) = (p.nx(), ctrl.nx(), p.nu());
+    let cm = Mat::from_fn(rows.len(), n, |i, j| p.c[(rows[i], j)]);
+    let dm = Mat::from_fn(rows.len(), nu, |i, j| p.d[(rows[i], j)]);
+    let mix = demand_mixing(plant);
+    let mut ms = mix.clone(); // M·S: only closed loops feed back
+    for l in crate::control::ALL_LOOPS {
+        if !closed.contains(&l) {
+            for i in 0..nu {
+                ms[(i, l.index())] = 0.0;
+            }
+        }
+    }
+    // u = G M d + G M S (Ck xc + Dk Cm x), G = (I − M S Dk Dm)⁻¹ (identity when Dm = 0).
+    let g = (Mat::<f64>::identity(nu, nu) - &ms * &ctrl.d * &dm)
+        .partial_piv_lu()
+        .inverse();
+    let u_x = &g * &ms * &ctrl.d * &cm;
+    let u_xc = &g * &ms * &ctrl.c;
+    let u_d = &g * &mix;
+    let y_x = &cm + &dm * &u_x;
+    let y_xc = &dm * &u_xc;
+    let y_d = &dm * &u_d;
+    let nt = n + nc;
+    let mut a = Mat::zeros(nt, nt);
+    let mut b = Mat::zeros(nt, 7);
+    let mut c = Mat::zeros(7, nt);
+    let top_x = &p.a + &p.b * &u_x;
+    let top_xc = &p.b * &u_xc;
+    let bot_x = &ctrl.b * &y_x;
+    let bot_xc = &ctrl.a + &ctrl.b * &y_xc;
+    let b_top = &p.b * &u_d;
+    let b_bot = &ctrl.b * &y_d;
+    let c_x = &ctrl.d * &y_x;
+    let c_xc = &ctrl.c + &ctrl.d * &y_xc;
+    let d = &ctrl.d * &y_d;
+    for i in 0..n {
+        for j in 0..n {
+            a[(i, j)] = top_x[(i, j)];
+        }
+        for j in 0..nc {
+            a[(i, n + j)] = top_xc[(i, j)];
+        }
+        for j in 0..7 {
+            b[(i, j)] = b_top[(i, j)];
+        }
+    }
+    for i in 0..nc {
+        for j in 0..n {
+            a[(n + i, j)] = bot_x[(i, j)];
+        }
+        for j in 0..nc {
+            a[(n + i, n + j)] = bot_xc[(i, j)];
+        }
+        for j in 0..7 {
+            b[(n + i, j)] = b_bot[(i, j)];
+        }
+    }
+    for i in 0..7 {
+        for j in 0..n {
+            c[(i, j)] = c_x[(i, j)];
+        }
+        for j in 0..nc {
+            c[(i, n + j)] = c_xc[(i, j)];
+        }
+    }
+    let names: Vec<String> = crate::control::ALL_LOOPS
+        .iter()
+        .map(|l| l.name().to_string())
+        .collect();
+    StateSpace {
+        a,
+        b,
+        c,
+        d,
+        states: p.states.iter().chain(&ctrl.states).cloned().collect(),
+        inputs: names.iter().map(|n| format!("{n}_injected")).collect(),
+        outputs: names,
+        output_delay_s: vec![0.0; 7],
+    }
+}
+
+/// The broken loop of `lp` with the loops of `closed` (not containing `lp`) closed, as a SISO
+/// system whose transfer is L(s) (negative-feedback convention).
+pub fn open_loop_ss(
+    plant: &Plant,
+    ctrl: &StateSpace,
+    closed: &[crate::control::LoopId],
+    lp: crate::control::LoopId,
+) -> StateSpace {
+    let cl = closed_loop(plant, ctrl, closed);
+    let i = lp.index();
+    let mut ss = cl.select(&[i], &[i]);
+    ss.c = -&ss.c;
+    ss.d = -&ss.d;
+    ss.inputs = vec![format!("{}_injected", lp.name())];
+    ss.outputs = vec![format!("minus_{}_computed", lp.name())];
+    ss
+}
+
+/// L(jω) = −K(jω)·P_m(jω)·M, all seven loops open; P_m honours the plant's output delays.
+pub fn loop_transfer(
+    plant: &Plant,
+    ctrl: &StateSpace,
+    rows: &[usize],
+    mix: &Mat<f64>,
+    w: f64,
+) -> Mat<c64> {
+    // Only the measured rows of the plant response are needed: select before solving.
+    let p = plant.ss.freq_response_rows(w, rows);
+    let k = ctrl.freq_response(w);
+    let mixc = Mat::<c64>::from_fn(mix.nrows(), mix.ncols(), |i, j| c64::new(mix[(i, j)], 0.0));
+    let pm = &p * &mixc;
+    let l = &k * &pm;
+    Mat::from_fn(7, 7, |i, j| -l[(i, j)])
+}

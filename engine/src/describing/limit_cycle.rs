@@ -1,0 +1,1081 @@
+//! Harmonic-balance limit-cycle prediction, Loeb stability, and the
+//! describing-function gain/phase margins.
+
+use super::{invalid, DescribingError};
+use faer::c64;
+use std::collections::HashMap;
+use std::f64::consts::PI;
+
+/// Search region and numerical settings of [`find_limit_cycles`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LimitCycleOptions {
+    /// Amplitudes `[a_min, a_max]` searched (input amplitude of the
+    /// nonlinearity).
+    pub amplitude_range: (f64, f64),
+    /// Frequencies `[ω_min, ω_max]` searched, rad/s.
+    pub freq_range_rad_s: (f64, f64),
+    /// Scan grid points in amplitude (log-spaced).
+    pub amplitude_points: usize,
+    /// Scan grid points in frequency (log-spaced).
+    pub freq_points: usize,
+    /// Newton stops when `|1 + L·N| ≤ residual_tol`.
+    pub residual_tol: f64,
+    /// Newton iteration limit per start.
+    pub max_newton_iterations: usize,
+}
+
+impl LimitCycleOptions {
+    /// Search over the given ranges with a 64 × 128 scan grid and the
+    /// residual tolerance 1e-10.
+    pub fn new(amplitude_range: (f64, f64), freq_range_rad_s: (f64, f64)) -> Self {
+        Self {
+            amplitude_range,
+            freq_range_rad_s,
+            amplitude_points: 64,
+            freq_points: 128,
+            residual_tol: 1e-10,
+            max_newton_iterations: 60,
+        }
+    }
+
+    fn validate(&self) -> Result<(), DescribingError> {
+        let ok = |(lo, hi): (f64, f64)| lo.is_finite() && hi.is_finite() && lo > 0.0 && hi > lo;
+        if !ok(self.amplitude_range) {
+            return Err(invalid(
+                "amplitude_range",
+                format!("need 0 < min < max < ∞, got {:?}", self.amplitude_range),
+            ));
+        }
+        if !ok(self.freq_range_rad_s) {
+            return Err(invalid(
+                "freq_range_rad_s",
+                format!("need 0 < min < max < ∞, got {:?}", self.freq_range_rad_s),
+            ));
+        }
+        if self.amplitude_points < 2 || self.freq_points < 2 {
+            return Err(invalid(
+                "amplitude_points/freq_points",
+                "need at least 2 points each",
+            ));
+        }
+        if !(self.residual_tol.is_finite() && self.residual_tol > 0.0) {
+            return Err(invalid("residual_tol", "must be positive"));
+        }
+        Ok(())
+    }
+}
+
+/// One predicted limit cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LimitCycle {
+    /// Amplitude of the oscillation at the nonlinearity's input.
+    pub amplitude: f64,
+    /// Oscillation frequency, rad/s.
+    pub freq_rad_s: f64,
+    /// Loeb criterion: a perturbation of the amplitude decays back to the
+    /// cycle (a sustained oscillation), as opposed to an unstable cycle that
+    /// separates decaying from growing motions.
+    pub stable_cycle: bool,
+}
+
+/// Describing-function analysis of one loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LimitCycleResult {
+    /// Whether at least one harmonic balance exists in the search region.
+    pub predicted: bool,
+    /// All harmonic balances found, by increasing amplitude.
+    pub cycles: Vec<LimitCycle>,
+    /// When no cycle is predicted: the gain change of `L`, in dB, that would
+    /// first create one, `min |20·log₁₀ k|` over solutions of
+    /// `1 + k·L(jω)·N(a, ω) = 0` with real `k > 0` in the search region
+    /// (reported with its sign: positive means `L` must be *increased*). On
+    /// the set where `L·N` is negative real, `k = 1/|L·N|`. For a real DF
+    /// with range `[0, N_max]` the `−1/N` locus is the negative real axis
+    /// left of `−1/N_max`, and this is `20·log₁₀` of the ratio of `1/N_max`
+    /// to the magnitude of `L`'s negative-real-axis crossing. `+∞` when `L·N`
+    /// is never negative real in the region (no gain change can create a
+    /// cycle); `None` when a cycle is predicted.
+    pub df_gain_margin_db: Option<f64>,
+    /// When no cycle is predicted: the rotation of `L`, in degrees, that
+    /// would first create one, i.e. `180° + arg(L·N)` wrapped to
+    /// `(−180°, 180°]` on the set where `|L·N| = 1`, taken where its
+    /// magnitude is smallest (positive: extra lag of that much creates the
+    /// cycle; negative: extra lead). `+∞` when
+    /// `|L·N|` never equals 1 in the region; `None` when a cycle is
+    /// predicted.
+    pub df_phase_margin_deg: Option<f64>,
+}
+
+/// Finds all solutions of the harmonic-balance equation
+/// `1 + L(jω)·N(a, ω) = 0` in the search region, classifies them, and, if
+/// there are none, measures how far the loop is from one.
+///
+/// `loop_tf(ω)` is the frequency response of the negative-feedback loop
+/// without the nonlinearity; `df(a, ω)` the describing function (a closure
+/// over [`describing_function`](super::describing_function), or
+/// [`DfTable::interpolate`](super::DfTable::interpolate)).
+///
+/// # Method
+///
+/// Work in `u = ln a`, `v = ln ω`, where the region is a rectangle.
+/// 1. Scan a grid; every cell where both `P = Re(1 + L·N)` and
+///    `Q = Im(1 + L·N)` change sign over its corners, and every local minimum
+///    of `|1 + L·N|` below 0.25, starts a damped Newton iteration with a
+///    central-difference Jacobian, run to `|1 + L·N| ≤ residual_tol`.
+/// 2. Roots closer than 1e-7 in `(u, v)` are merged.
+/// 3. Stability by Loeb's criterion. Writing the characteristic equation
+///    near the cycle as `F(a, s) = 1 + L(s)·N(a) = 0`, `s = σ + jω`, a
+///    perturbation `Δa` moves the root by `Δσ`, and with `F` analytic in `s`
+///    (`∂F/∂ω = j·∂F/∂σ`) one finds
+///    `Δσ/Δa = −(∂P/∂a·∂Q/∂ω − ∂P/∂ω·∂Q/∂a)/|∂F/∂ω|²`.
+///    The cycle is stable (a larger amplitude decays, a smaller one grows)
+///    iff
+///    `∂P/∂a·∂Q/∂ω − ∂P/∂ω·∂Q/∂a > 0`,
+///    which for an ω-independent `N` is the condition that the `−1/N(a)`
+///    locus, traversed with increasing `a`, leaves the region encircled by
+///    the Nyquist plot of `L` (J. C. Loeb, "A general linearizing process for
+///    nonlinear control systems", in A. Tustin (ed.), *Automatic and Manual
+///    Control*, Butterworths, 1952; see also A. Gelb and W. E. Vander Velde,
+///    *Multiple-Input Describing Functions and Nonlinear System Design*,
+///    McGraw-Hill, 1968, ch. 2). For a frequency-dependent `N` the same
+///    determinant is used, which assumes `N(a, s)` continues analytically
+///    off the jω axis. The determinant has the same sign in `(ln a, ln ω)`.
+/// 4. Without roots, the margins of [`LimitCycleResult`] are found on the
+///    curves `arg(L·N) = ±180°` (gain) and `|L·N| = 1` (phase): their crossings
+///    of the scan-grid edges are located by regula falsi, and around the best
+///    few the objective is minimised along the curve (Brent's method, the
+///    curve parametrised by `ln ω` or `ln a`, whichever it is not parallel
+///    to).
+///
+/// `L` is evaluated once per scan frequency and then only where Newton or
+/// the margin search needs a new frequency (values are cached by `ω`), since
+/// for a full vehicle model each evaluation is a large linear solve.
+pub fn find_limit_cycles<L, N>(
+    loop_tf: L,
+    df: N,
+    options: &LimitCycleOptions,
+) -> Result<LimitCycleResult, DescribingError>
+where
+    L: FnMut(f64) -> c64,
+    N: FnMut(f64, f64) -> c64,
+{
+    options.validate()?;
+    let mut solver = Solver::new(loop_tf, df, options);
+    solver.scan();
+    let cycles = solver.solve_roots();
+    if !cycles.is_empty() {
+        return Ok(LimitCycleResult {
+            predicted: true,
+            cycles,
+            df_gain_margin_db: None,
+            df_phase_margin_deg: None,
+        });
+    }
+    let gain = solver
+        .margin(gain_constraint, gain_objective)
+        .map(|g| -20.0 * g.norm().log10())
+        .unwrap_or(f64::INFINITY);
+    let phase = solver
+        .margin(phase_constraint, phase_objective)
+        .map(|g| wrap_pi(g.arg() + PI).to_degrees())
+        .unwrap_or(f64::INFINITY);
+    Ok(LimitCycleResult {
+        predicted: false,
+        cycles,
+        df_gain_margin_db: Some(gain),
+        df_phase_margin_deg: Some(phase),
+    })
+}
+
+/// Wraps an angle into `(−π, π]` (the convention of the linear margins).
+fn wrap_pi(x: f64) -> f64 {
+    x - 2.0 * PI * ((x - PI) / (2.0 * PI)).ceil()
+}
+
+/// `L·N` is negative real where this is zero and `Re(L·N) < 0`.
+fn gain_constraint(g: c64) -> f64 {
+    let m = g.norm();
+    if m > 0.0 {
+        g.im / m
+    } else {
+        f64::NAN
+    }
+}
+
+fn gain_objective(g: c64) -> f64 {
+    if g.re < 0.0 && g.norm() > 0.0 {
+        g.norm().ln().abs()
+    } else {
+        f64::INFINITY
+    }
+}
+
+fn phase_constraint(g: c64) -> f64 {
+    g.norm() - 1.0
+}
+
+fn phase_objective(g: c64) -> f64 {
+    wrap_pi(g.arg() + PI).abs()
+}
+
+/// Central-difference step in `(ln a, ln ω)`.
+const FD_STEP: f64 = 1e-6;
+/// Roots closer than this in `(ln a, ln ω)` are one root.
+const MERGE_TOL: f64 = 1e-7;
+/// Grid-node values of `|1 + L·N|` below this that are local minima also
+/// start Newton (tangential or near-double roots without sign changes).
+const NEAR_ZERO: f64 = 0.25;
+/// Number of best grid crossings refined along each margin curve.
+const MARGIN_CANDIDATES: usize = 3;
+/// A point is on a margin curve when its constraint is this small (the
+/// constraints are `sin arg(L·N)` and `|L·N| − 1`, both O(1)).
+const CURVE_TOL: f64 = 1e-13;
+
+struct Solver<'o, L, N> {
+    l: L,
+    n: N,
+    options: &'o LimitCycleOptions,
+    /// `(u_min, u_max)`, `(v_min, v_max)`.
+    bounds: [(f64, f64); 2],
+    /// Grid spacing in `u` and `v`.
+    step: [f64; 2],
+    /// `L·N` at grid nodes, amplitude-major; `None` where non-finite.
+    grid: Vec<Option<c64>>,
+    /// `L(jω)` by the bits of `ω`: `L` may be a solve of a large system,
+    /// and Newton's amplitude steps, vertical grid edges and ω-independent
+    /// curves revisit the same frequencies.
+    l_cache: HashMap<u64, c64>,
+}
+
+type Point = [f64; 2];
+/// Grid node `(amplitude index, frequency index)`.
+type Node = (usize, usize);
+
+impl<'o, L, N> Solver<'o, L, N>
+where
+    L: FnMut(f64) -> c64,
+    N: FnMut(f64, f64) -> c64,
+{
+    fn new(l: L, n: N, options: &'o LimitCycleOptions) -> Self {
+        let bounds = [
+            (
+                options.amplitude_range.0.ln(),
+                options.amplitude_range.1.ln(),
+            ),
+            (
+                options.freq_range_rad_s.0.ln(),
+                options.freq_range_rad_s.1.ln(),
+            ),
+        ];
+        let step = [
+            (bounds[0].1 - bounds[0].0) / (options.amplitude_points - 1) as f64,
+            (bounds[1].1 - bounds[1].0) / (options.freq_points - 1) as f64,
+        ];
+        Self {
+            l,
+            n,
+            options,
+            bounds,
+            step,
+            grid: Vec::new(),
+            l_cache: HashMap::new(),
+        }
+    }
+
+    fn node(&self, i: usize, j: usize) -> Point {
+        // Exact end points: the last node must not fall outside the region.
+        let coord = |k: usize, idx: usize, count: usize| {
+            if idx + 1 == count {
+                self.bounds[k].1
+            } else {
+                self.bounds[k].0 + idx as f64 * self.step[k]
+            }
+        };
+        [
+            coord(0, i, self.options.amplitude_points),
+            coord(1, j, self.options.freq_points),
+        ]
+    }
+
+    fn at(&self, i: usize, j: usize) -> Option<c64> {
+        self.grid[i * self.options.freq_points + j]
+    }
+
+    fn loop_tf(&mut self, w: f64) -> c64 {
+        let l = &mut self.l;
+        *self.l_cache.entry(w.to_bits()).or_insert_with(|| l(w))
+    }
+
+    /// `L(jω)·N(a, ω)` at `x = (ln a, ln ω)`.
+    fn loop_gain(&mut self, x: Point) -> Option<c64> {
+        let (a, w) = (x[0].exp(), x[1].exp());
+        let g = self.loop_tf(w) * (self.n)(a, w);
+        (g.re.is_finite() && g.im.is_finite()).then_some(g)
+    }
+
+    fn scan(&mut self) {
+        let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
+        let mut grid = Vec::with_capacity(na * nw);
+        let freqs: Vec<f64> = (0..nw).map(|j| self.node(0, j)[1].exp()).collect();
+        let l_values: Vec<c64> = freqs.iter().map(|&w| self.loop_tf(w)).collect();
+        for i in 0..na {
+            let a = self.node(i, 0)[0].exp();
+            for (j, &l) in l_values.iter().enumerate() {
+                let w = self.node(i, j)[1].exp();
+                let g = l * (self.n)(a, w);
+                grid.push((g.re.is_finite() && g.im.is_finite()).then_some(g));
+            }
+        }
+        self.grid = grid;
+    }
+
+    fn in_region(&self, x: Point, slack: f64) -> bool {
+        (0..2).all(|k| {
+            let pad = slack * (self.bounds[k].1 - self.bounds[k].0);
+            x[k] >= self.bounds[k].0 - pad && x[k] <= self.bounds[k].1 + pad
+        })
+    }
+
+    /// `[∂/∂u, ∂/∂v]` of `1 + L·N` by central differences.
+    fn jacobian(&mut self, x: Point) -> Option<[c64; 2]> {
+        let mut d = [c64::new(0.0, 0.0); 2];
+        for (k, dk) in d.iter_mut().enumerate() {
+            let mut plus = x;
+            let mut minus = x;
+            plus[k] += FD_STEP;
+            minus[k] -= FD_STEP;
+            *dk = (self.loop_gain(plus)? - self.loop_gain(minus)?) / (2.0 * FD_STEP);
+        }
+        Some(d)
+    }
+
+    /// Damped Newton on `1 + L·N = 0` from `x0`; returns the root and the
+    /// Jacobian there.
+    fn newton(&mut self, x0: Point) -> Option<(Point, [c64; 2])> {
+        let tol = self.options.residual_tol;
+        let mut x = x0;
+        let mut f = 1.0 + self.loop_gain(x)?;
+        for _ in 0..self.options.max_newton_iterations {
+            let jac = self.jacobian(x)?;
+            if f.norm() <= tol {
+                return self.in_region(x, 1e-12).then_some((x, jac));
+            }
+            // [P_u P_v; Q_u Q_v]·Δ = −[P; Q]
+            let det = jac[0].re * jac[1].im - jac[1].re * jac[0].im;
+            if !(det.abs() > 0.0 && det.is_finite()) {
+                return None;
+            }
+            let dx = [
+                -(f.re * jac[1].im - jac[1].re * f.im) / det,
+                -(jac[0].re * f.im - f.re * jac[0].im) / det,
+            ];
+            let mut lambda = 1.0;
+            let mut accepted = false;
+            while lambda >= 1.0 / 1024.0 {
+                let xn = [x[0] + lambda * dx[0], x[1] + lambda * dx[1]];
+                if self.in_region(xn, 0.1) {
+                    if let Some(g) = self.loop_gain(xn) {
+                        let fnew = 1.0 + g;
+                        if fnew.norm() < f.norm() {
+                            x = xn;
+                            f = fnew;
+                            accepted = true;
+                            break;
+                        }
+                    }
+                }
+                lambda *= 0.5;
+            }
+            if !accepted {
+                // Stagnation at the resolution of the function (e.g. a kink
+                // of a tabulated DF): accept a small residual.
+                return (f.norm() <= tol.sqrt() && self.in_region(x, 1e-12))
+                    .then(|| self.jacobian(x).map(|j| (x, j)))
+                    .flatten();
+            }
+        }
+        (f.norm() <= tol.sqrt() && self.in_region(x, 1e-12))
+            .then(|| self.jacobian(x).map(|j| (x, j)))
+            .flatten()
+    }
+
+    fn solve_roots(&mut self) -> Vec<LimitCycle> {
+        let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
+        let mut starts: Vec<Point> = Vec::new();
+        for i in 0..na - 1 {
+            for j in 0..nw - 1 {
+                let corners = [
+                    self.at(i, j),
+                    self.at(i + 1, j),
+                    self.at(i, j + 1),
+                    self.at(i + 1, j + 1),
+                ];
+                let Some(g) = corners.iter().copied().collect::<Option<Vec<c64>>>() else {
+                    continue;
+                };
+                // Nodes where the DF vanishes (inside a dead zone) have
+                // Im(1 + L·N) = 0 identically; they say nothing about where
+                // Im changes sign and are left out of the test.
+                let f: Vec<c64> = g
+                    .iter()
+                    .filter(|g| g.norm() > 0.0)
+                    .map(|g| 1.0 + g)
+                    .collect();
+                if f.len() < 2 {
+                    continue;
+                }
+                let spans = |part: fn(&c64) -> f64| {
+                    let lo = f.iter().map(part).fold(f64::INFINITY, f64::min);
+                    let hi = f.iter().map(part).fold(f64::NEG_INFINITY, f64::max);
+                    lo <= 0.0 && hi >= 0.0
+                };
+                if spans(|z| z.re) && spans(|z| z.im) {
+                    let (p, q) = (self.node(i, j), self.node(i + 1, j + 1));
+                    starts.push([0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1])]);
+                }
+            }
+        }
+        for i in 0..na {
+            for j in 0..nw {
+                let Some(g) = self.at(i, j) else { continue };
+                let r = (1.0 + g).norm();
+                if r >= NEAR_ZERO {
+                    continue;
+                }
+                let is_min = (i.saturating_sub(1)..=(i + 1).min(na - 1)).all(|ii| {
+                    (j.saturating_sub(1)..=(j + 1).min(nw - 1))
+                        .all(|jj| self.at(ii, jj).is_none_or(|h| (1.0 + h).norm() >= r))
+                });
+                if is_min {
+                    starts.push(self.node(i, j));
+                }
+            }
+        }
+
+        let mut roots: Vec<(Point, [c64; 2])> = Vec::new();
+        for s in starts {
+            // A start in the cell of a known root would only find it again.
+            if roots.iter().any(|(r, _)| {
+                (r[0] - s[0]).abs() <= self.step[0] && (r[1] - s[1]).abs() <= self.step[1]
+            }) {
+                continue;
+            }
+            if let Some((x, jac)) = self.newton(s) {
+                if !roots.iter().any(|(r, _)| {
+                    (r[0] - x[0]).abs() < MERGE_TOL && (r[1] - x[1]).abs() < MERGE_TOL
+                }) {
+                    roots.push((x, jac));
+                }
+            }
+        }
+        let mut cycles: Vec<LimitCycle> = roots
+            .into_iter()
+            .map(|(x, jac)| {
+                // Loeb determinant in (ln a, ln ω); same sign as in (a, ω).
+                let loeb = jac[0].re * jac[1].im - jac[1].re * jac[0].im;
+                LimitCycle {
+                    amplitude: x[0].exp(),
+                    freq_rad_s: x[1].exp(),
+                    stable_cycle: loeb > 0.0,
+                }
+            })
+            .collect();
+        cycles.sort_by(|a, b| a.amplitude.total_cmp(&b.amplitude));
+        cycles
+    }
+
+    /// Root of `constraint(L·N)` on the segment `p → q` by Illinois regula
+    /// falsi, given the constraint values at the ends (of opposite sign).
+    fn segment_root(
+        &mut self,
+        p: Point,
+        q: Point,
+        mut cp: f64,
+        mut cq: f64,
+        constraint: fn(c64) -> f64,
+    ) -> Option<Point> {
+        let lerp = |t: f64| [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])];
+        if cp == 0.0 {
+            return Some(p);
+        }
+        if cq == 0.0 {
+            return Some(q);
+        }
+        let (mut lo, mut hi) = (0.0f64, 1.0f64);
+        let mut side = 0;
+        for _ in 0..200 {
+            let t = (lo * cq - hi * cp) / (cq - cp);
+            let t = if t.is_finite() && t > lo && t < hi {
+                t
+            } else {
+                0.5 * (lo + hi)
+            };
+            let ct = constraint(self.loop_gain(lerp(t))?);
+            if !ct.is_finite() {
+                return None;
+            }
+            if ct.abs() <= CURVE_TOL || hi - lo <= 1e-14 {
+                return Some(lerp(t));
+            }
+            if (ct > 0.0) == (cp > 0.0) {
+                lo = t;
+                cp = ct;
+                if side == -1 {
+                    cq *= 0.5;
+                }
+                side = -1;
+            } else {
+                hi = t;
+                cq = ct;
+                if side == 1 {
+                    cp *= 0.5;
+                }
+                side = 1;
+            }
+            if (hi - lo) <= 1e-13 {
+                return Some(lerp(0.5 * (lo + hi)));
+            }
+        }
+        Some(lerp(0.5 * (lo + hi)))
+    }
+
+    /// Smallest `objective(L·N)` on the curve `constraint(L·N) = 0` in the
+    /// region; returns `L·N` at the minimiser.
+    fn margin(&mut self, constraint: fn(c64) -> f64, objective: fn(c64) -> f64) -> Option<c64> {
+        let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
+        // Edge crossings with an interpolated objective for ranking.
+        // (estimated objective, node, neighbouring node)
+        let mut crossings: Vec<(f64, Node, Node)> = Vec::new();
+        for i in 0..na {
+            for j in 0..nw {
+                for (ii, jj) in [(i + 1, j), (i, j + 1)] {
+                    if ii >= na || jj >= nw {
+                        continue;
+                    }
+                    let (Some(gp), Some(gq)) = (self.at(i, j), self.at(ii, jj)) else {
+                        continue;
+                    };
+                    let (cp, cq) = (constraint(gp), constraint(gq));
+                    if !(cp.is_finite() && cq.is_finite())
+                        || cp * cq > 0.0
+                        || (cp == 0.0 && cq == 0.0)
+                    {
+                        continue;
+                    }
+                    let t = if cp == cq { 0.5 } else { cp / (cp - cq) };
+                    let estimate =
+                        (1.0 - t) * objective(gp).min(1e300) + t * objective(gq).min(1e300);
+                    crossings.push((estimate, (i, j), (ii, jj)));
+                }
+            }
+        }
+        crossings.sort_by(|a, b| a.0.total_cmp(&b.0));
+
+        let mut best: Option<(f64, Point, c64)> = None;
+        let consider = |value: f64, x: Point, g: c64, best: &mut Option<(f64, Point, c64)>| {
+            if value.is_finite() && best.is_none_or(|b| value < b.0) {
+                *best = Some((value, x, g));
+            }
+        };
+        let mut refined: Vec<(f64, Point)> = Vec::new();
+        for &(_, (i, j), (ii, jj)) in crossings.iter().take(4 * MARGIN_CANDIDATES) {
+            let (p, q) = (self.node(i, j), self.node(ii, jj));
+            let (Some(gp), Some(gq)) = (self.at(i, j), self.at(ii, jj)) else {
+                continue;
+            };
+            let Some(x) = self.segment_root(p, q, constraint(gp), constraint(gq), constraint)
+            else {
+                continue;
+            };
+            let Some(g) = self.loop_gain(x) else { continue };
+            let value = objective(g);
+            consider(value, x, g, &mut best);
+            if value.is_finite() {
+                refined.push((value, x));
+            }
+        }
+        refined.sort_by(|a, b| a.0.total_cmp(&b.0));
+        // Neighbouring crossings of one curve lead to the same minimum:
+        // refine a crossing only if it is not within the search span of a
+        // start or result already refined.
+        let mut visited: Vec<Point> = Vec::new();
+        let near = |x: &Point, y: &Point, step: &[f64; 2]| {
+            (x[0] - y[0]).abs() <= 2.0 * step[0] && (x[1] - y[1]).abs() <= 2.0 * step[1]
+        };
+        let mut refinements = 0;
+        for &(_, x0) in &refined {
+            if refinements == MARGIN_CANDIDATES {
+                break;
+            }
+            if visited.iter().any(|v| near(v, &x0, &self.step)) {
+                continue;
+            }
+            refinements += 1;
+            visited.push(x0);
+            let r = self.minimise_along_curve(x0, constraint, objective);
+            if let Some((_, x, _)) = r {
+                visited.push(x);
+            }
+            if let Some((value, x, g)) = r {
+                consider(value, x, g, &mut best);
+            }
+        }
+        best.map(|b| b.2)
+    }
+
+    /// Point of the curve `constraint(L·N) = 0` on the line through `guess`
+    /// along coordinate `axis`, within ±2 cells: `guess` itself if it already
+    /// satisfies the constraint (free when the curve is parallel to the other
+    /// axis), else by secant steps, else the root of the nearest bracket.
+    fn solve_on_line(
+        &mut self,
+        guess: Point,
+        axis: usize,
+        slope: f64,
+        constraint: fn(c64) -> f64,
+    ) -> Option<Point> {
+        let c0 = constraint(self.loop_gain(guess)?);
+        if !c0.is_finite() {
+            return None;
+        }
+        if c0.abs() <= CURVE_TOL {
+            return Some(guess);
+        }
+        let step = self.step[axis];
+        let at = |r: f64| {
+            let mut x = guess;
+            x[axis] += r * step;
+            x
+        };
+        // Secant from the guess, first step from the known slope (constraint
+        // change per cell): successive curve points are close, so this
+        // usually converges in two or three evaluations.
+        if slope.is_finite() && slope != 0.0 {
+            let (mut r0, mut f0) = (0.0f64, c0);
+            let mut r1 = (-c0 / slope).clamp(-0.5, 0.5);
+            for _ in 0..8 {
+                let Some(g1) = self.loop_gain(at(r1)) else {
+                    break;
+                };
+                let f1 = constraint(g1);
+                if !f1.is_finite() {
+                    break;
+                }
+                if f1.abs() <= CURVE_TOL {
+                    return Some(at(r1));
+                }
+                if f1 == f0 {
+                    break;
+                }
+                let r2 = r1 - f1 * (r1 - r0) / (f1 - f0);
+                if !(r2.is_finite() && r2.abs() <= 2.0) {
+                    break;
+                }
+                (r0, f0) = (r1, f1);
+                r1 = r2;
+            }
+        }
+        let mut inner = 0.0;
+        for reach in [0.25, 0.5, 1.0, 2.0] {
+            for side in [-1.0, 1.0] {
+                let p = at(side * inner);
+                let q = at(side * reach);
+                let (Some(gp), Some(gq)) = (self.loop_gain(p), self.loop_gain(q)) else {
+                    continue;
+                };
+                let (cp, cq) = (constraint(gp), constraint(gq));
+                if cp.is_finite() && cq.is_finite() && cp * cq <= 0.0 {
+                    return self.segment_root(p, q, cp, cq, constraint);
+                }
+            }
+            inner = reach;
+        }
+        None
+    }
+
+    /// Gradient of the constraint at `x` in grid-cell units.
+    fn constraint_gradient(&mut self, x: Point, constraint: fn(c64) -> f64) -> Option<[f64; 2]> {
+        let h = 1e-4;
+        let mut grad = [0.0; 2];
+        for (k, gk) in grad.iter_mut().enumerate() {
+            let mut plus = x;
+            let mut minus = x;
+            plus[k] += h * self.step[k];
+            minus[k] -= h * self.step[k];
+            *gk = (constraint(self.loop_gain(plus)?) - constraint(self.loop_gain(minus)?))
+                / (2.0 * h);
+        }
+        (grad[0].is_finite() && grad[1].is_finite() && grad != [0.0, 0.0]).then_some(grad)
+    }
+
+    /// Minimises the objective along the curve through `x0`. The curve is
+    /// parametrised by the coordinate it is least parallel to, so that each
+    /// point is a simple root along the other: by `ln ω` (each point then
+    /// costs one evaluation of `L`, the expensive part) when the constraint
+    /// varies faster with `ln a`, else by `ln a`, solving for `ln ω` from the
+    /// previous point (for an ω-independent DF the phase-crossing curve is
+    /// `ω = const` and every point after the first reuses the cached `L`).
+    /// Minima of the margins often sit where the curve turns (a DF maximum),
+    /// so if the preferred parametrisation at the minimiser differs from the
+    /// one used, the search is repeated there with the other.
+    fn minimise_along_curve(
+        &mut self,
+        x0: Point,
+        constraint: fn(c64) -> f64,
+        objective: fn(c64) -> f64,
+    ) -> Option<(f64, Point, c64)> {
+        let preferred = |grad: [f64; 2]| if grad[0].abs() >= grad[1].abs() { 1 } else { 0 };
+        let grad0 = self.constraint_gradient(x0, constraint)?;
+        let param = preferred(grad0);
+        let first = self.minimise_on_parametrised_curve(x0, param, grad0, constraint, objective);
+        let (value, x1, g1) = first?;
+        let Some(grad1) = self.constraint_gradient(x1, constraint) else {
+            return first;
+        };
+        if preferred(grad1) == param {
+            return first;
+        }
+        match self.minimise_on_parametrised_curve(x1, 1 - param, grad1, constraint, objective) {
+            Some(second) if second.0 < value => Some(second),
+            _ => Some((value, x1, g1)),
+        }
+    }
+
+    /// Minimisation by Brent's method (±2 cells of coordinate `param` around
+    /// `x0`) of the objective at the curve points found along the other
+    /// coordinate; returns the best point evaluated.
+    fn minimise_on_parametrised_curve(
+        &mut self,
+        x0: Point,
+        param: usize,
+        grad: [f64; 2],
+        constraint: fn(c64) -> f64,
+        objective: fn(c64) -> f64,
+    ) -> Option<(f64, Point, c64)> {
+        let solve = 1 - param;
+        let slope = grad[solve];
+        let mut last = x0;
+        let mut eval = |s: f64, this: &mut Self| -> (f64, Option<(Point, c64)>) {
+            let mut guess = last;
+            guess[param] = x0[param] + s * this.step[param];
+            let Some(x) = this.solve_on_line(guess, solve, slope, constraint) else {
+                return (f64::INFINITY, None);
+            };
+            if !this.in_region(x, 0.0) {
+                return (f64::INFINITY, None);
+            }
+            match this.loop_gain(x) {
+                Some(g) => {
+                    last = x;
+                    (objective(g), Some((x, g)))
+                }
+                None => (f64::INFINITY, None),
+            }
+        };
+        let mut best: Option<(f64, Point, c64)> = None;
+        brent_minimise(-2.0, 2.0, BRENT_TOL, |s| {
+            let (value, found) = eval(s, self);
+            if let Some((x, g)) = found {
+                if best.is_none_or(|b| value < b.0) {
+                    best = Some((value, x, g));
+                }
+            }
+            value
+        });
+        best
+    }
+}
+
+/// Brent's minimiser: absolute tolerance on the abscissa (grid cells). The
+/// objective along a margin curve is smooth, so locating an interior minimum
+/// to 1e-6 cell gets the value to ~1e-12 relative; a minimum at the end of
+/// the curve (region boundary, turning point) is found where the curve ends.
+const BRENT_TOL: f64 = 1e-6;
+
+/// Minimises `f` on `[lo, hi]` by Brent's method (golden section with
+/// parabolic steps, R. P. Brent, *Algorithms for Minimization without
+/// Derivatives*, 1973, ch. 5), starting from the midpoint. Infinite values
+/// (points off the curve or outside the region) only ever take golden
+/// steps. Returns the abscissa of the smallest value seen.
+fn brent_minimise<F: FnMut(f64) -> f64>(lo: f64, hi: f64, tol: f64, mut f: F) -> f64 {
+    const GOLD: f64 = 0.381_966_011_250_105;
+    let (mut a, mut b) = (lo, hi);
+    let mut x = 0.5 * (a + b);
+    let (mut w, mut v) = (x, x);
+    let mut fx = f(x);
+    let (mut fw, mut fv) = (fx, fx);
+    let (mut d, mut e) = (0.0f64, 0.0f64);
+    for _ in 0..200 {
+        let xm = 0.5 * (a + b);
+        let tol1 = tol;
+        let tol2 = 2.0 * tol1;
+        if (x - xm).abs() <= tol2 - 0.5 * (b - a) {
+            break;
+        }
+        let golden = |x: f64| if x >= xm { a - x } else { b - x };
+        let mut parabolic = false;
+        if e.abs() > tol1 && fx.is_finite() && fw.is_finite() && fv.is_finite() {
+            let r = (x - w) * (fx - fv);
+            let mut q = (x - v) * (fx - fw);
+            let mut p = (x - v) * q - (x - w) * r;
+            q = 2.0 * (q - r);
+            if q > 0.0 {
+                p = -p;
+            }
+            q = q.abs();
+            let e_prev = e;
+            if p.abs() < (0.5 * q * e_prev).abs() && p > q * (a - x) && p < q * (b - x) {
+                e = d;
+                d = p / q;
+                let u = x + d;
+                if u - a < tol2 || b - u < tol2 {
+                    d = tol1.copysign(xm - x);
+                }
+                parabolic = true;
+            }
+        }
+        if !parabolic {
+            e = golden(x);
+            d = GOLD * e;
+        }
+        let u = if d.abs() >= tol1 {
+            x + d
+        } else {
+            x + tol1.copysign(d)
+        };
+        let fu = f(u);
+        if fu <= fx {
+            if u >= x {
+                a = x;
+            } else {
+                b = x;
+            }
+            (v, fv) = (w, fw);
+            (w, fw) = (x, fx);
+            (x, fx) = (u, fu);
+        } else {
+            if u < x {
+                a = u;
+            } else {
+                b = u;
+            }
+            if fu <= fw || w == x {
+                (v, fv) = (w, fw);
+                (w, fw) = (u, fu);
+            } else if fu <= fv || v == x || v == w {
+                (v, fv) = (u, fu);
+            }
+        }
+    }
+    x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::nonlinearity::{DeadZoneRelay, HysteresisRelay, Relay};
+    use super::super::static_df::describing_function;
+    use super::super::table::{log_spaced, DfTable};
+    use super::*;
+
+    /// K/(s(s+1)(s+10)) at s = jω.
+    fn type1(k: f64) -> impl FnMut(f64) -> c64 {
+        move |w| {
+            let s = c64::new(0.0, w);
+            c64::new(k, 0.0) / (s * (s + 1.0) * (s + 10.0))
+        }
+    }
+
+    fn opts() -> LimitCycleOptions {
+        LimitCycleOptions::new((1e-3, 10.0), (0.1, 100.0))
+    }
+
+    #[test]
+    fn relay_with_type1_plant_has_one_stable_cycle_at_phase_crossover() {
+        let relay = Relay::new(1.0).unwrap();
+        let k = 10.0;
+        let r =
+            find_limit_cycles(type1(k), |a, _| describing_function(&relay, a), &opts()).unwrap();
+        assert!(r.predicted);
+        assert_eq!(r.cycles.len(), 1, "{:?}", r.cycles);
+        let c = r.cycles[0];
+        // |L(j√10)| = K/110, a = 4M|L|/π.
+        let w0 = 10f64.sqrt();
+        let a0 = 4.0 * k / (110.0 * PI);
+        assert!((c.freq_rad_s / w0 - 1.0).abs() < 1e-9, "{c:?}");
+        assert!((c.amplitude / a0 - 1.0).abs() < 1e-9, "{c:?}");
+        assert!(c.stable_cycle);
+        assert_eq!(r.df_gain_margin_db, None);
+    }
+
+    #[test]
+    fn first_order_plant_never_cycles_and_has_infinite_gain_margin() {
+        let relay = Relay::new(1.0).unwrap();
+        let l = |w: f64| c64::new(1.0, 0.0) / (c64::new(0.0, w) + 1.0);
+        let r = find_limit_cycles(
+            l,
+            |a, _| describing_function(&relay, a),
+            &LimitCycleOptions::new((1e-4, 10.0), (0.1, 100.0)),
+        )
+        .unwrap();
+        assert!(!r.predicted && r.cycles.is_empty());
+        let gm = r.df_gain_margin_db.unwrap();
+        assert!(gm > 0.0 && gm.is_infinite());
+        // |L·N| = 1 for a = 4|L|/π, inside the amplitude range for all ω;
+        // the phase 180° − atan ω is smallest at ω_max.
+        let pm = r.df_phase_margin_deg.unwrap();
+        let want = 180.0 - 100f64.atan().to_degrees();
+        assert!((pm - want).abs() < 1e-6, "{pm} vs {want}");
+    }
+
+    /// Analytic amplitudes where (4M/πa)√(1−(δ/a)²) = 1/|L₁₈₀|.
+    fn dead_zone_amplitudes(m: f64, delta: f64, crossing: f64) -> (f64, f64) {
+        let c = PI * delta / (4.0 * m * crossing);
+        let disc = (1.0 - 4.0 * c * c).sqrt();
+        let x_big = ((1.0 + disc) / 2.0).sqrt();
+        let x_small = ((1.0 - disc) / 2.0).sqrt();
+        (delta / x_big, delta / x_small)
+    }
+
+    #[test]
+    fn dead_zone_relay_below_threshold_reports_exact_gain_margin() {
+        let nl = DeadZoneRelay::new(1.0, 0.1).unwrap();
+        let k = 10.0;
+        let r = find_limit_cycles(type1(k), |a, _| describing_function(&nl, a), &opts()).unwrap();
+        assert!(!r.predicted);
+        // Crossing |L| = K/110 versus 1/N_max = πδ/(2M).
+        let want = 20.0 * ((PI * 0.1 / 2.0) / (k / 110.0)).log10();
+        let gm = r.df_gain_margin_db.unwrap();
+        assert!((gm - want).abs() < 1e-7, "{gm} vs {want}");
+        assert!(r.df_phase_margin_deg.unwrap().is_finite());
+    }
+
+    #[test]
+    fn dead_zone_relay_above_threshold_has_unstable_and_stable_cycles() {
+        let nl = DeadZoneRelay::new(1.0, 0.1).unwrap();
+        let k = 40.0;
+        let r = find_limit_cycles(type1(k), |a, _| describing_function(&nl, a), &opts()).unwrap();
+        assert!(r.predicted);
+        assert_eq!(r.cycles.len(), 2, "{:?}", r.cycles);
+        let (a_small, a_big) = dead_zone_amplitudes(1.0, 0.1, k / 110.0);
+        let (lo, hi) = (r.cycles[0], r.cycles[1]);
+        assert!(
+            (lo.amplitude / a_small - 1.0).abs() < 1e-9,
+            "{lo:?} vs {a_small}"
+        );
+        assert!(
+            (hi.amplitude / a_big - 1.0).abs() < 1e-9,
+            "{hi:?} vs {a_big}"
+        );
+        for c in [lo, hi] {
+            assert!((c.freq_rad_s / 10f64.sqrt() - 1.0).abs() < 1e-9);
+        }
+        assert!(!lo.stable_cycle, "small cycle must be unstable");
+        assert!(hi.stable_cycle, "large cycle must be stable");
+    }
+
+    #[test]
+    fn hysteresis_relay_cycle_matches_independent_harmonic_balance() {
+        // −1/N = −(π/4M)(√(a²−h²) + j·h): the cycle sits where
+        // Im L(jω) = −πh/(4M), with a = √(h² + (4M·Re L/π)²).
+        let (m, h, k) = (1.0, 0.05, 10.0);
+        let nl = HysteresisRelay::new(m, h).unwrap();
+        let mut l = type1(k);
+        let target = -PI * h / (4.0 * m);
+        let (mut lo, mut hi) = (0.5, 10f64.sqrt());
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            // Im L rises through the target on (0.5, √10).
+            if l(mid).im < target {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let w0 = 0.5 * (lo + hi);
+        let a0 = (h * h + (4.0 * m * l(w0).re / PI).powi(2)).sqrt();
+        let r = find_limit_cycles(type1(k), |a, _| describing_function(&nl, a), &opts()).unwrap();
+        assert_eq!(r.cycles.len(), 1, "{:?}", r.cycles);
+        let c = r.cycles[0];
+        assert!((c.freq_rad_s / w0 - 1.0).abs() < 1e-9, "{c:?} vs {w0}");
+        assert!((c.amplitude / a0 - 1.0).abs() < 1e-9, "{c:?} vs {a0}");
+        assert!(c.stable_cycle);
+    }
+
+    #[test]
+    fn frequency_dependent_df_relay_with_delay() {
+        // N(a, ω) = (4M/πa)·e^{−jωτ}: balance where arg L(jω) − ωτ = −π.
+        let tau = 0.05;
+        let k = 10.0;
+        let df = |a: f64, w: f64| c64::from_polar(4.0 / (PI * a), -w * tau);
+        let mut l = type1(k);
+        // arg L goes from −90° to −270°; find the crossing by bisection on
+        // the unwrapped phase −π/2 − atan ω − atan(ω/10) − ωτ + π.
+        let unwrapped = |w: f64| -PI / 2.0 - w.atan() - (w / 10.0).atan() - w * tau + PI;
+        let (mut lo, mut hi) = (0.1, 10f64.sqrt());
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if unwrapped(mid) > 0.0 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let w0 = 0.5 * (lo + hi);
+        let a0 = 4.0 * l(w0).norm() / PI;
+        let r = find_limit_cycles(type1(k), df, &opts()).unwrap();
+        assert_eq!(r.cycles.len(), 1, "{:?}", r.cycles);
+        assert!((r.cycles[0].freq_rad_s / w0 - 1.0).abs() < 1e-9);
+        assert!((r.cycles[0].amplitude / a0 - 1.0).abs() < 1e-9);
+        assert!(r.cycles[0].stable_cycle);
+    }
+
+    #[test]
+    fn tabulated_df_gives_cycle_within_interpolation_error() {
+        let relay = Relay::new(1.0).unwrap();
+        let table = DfTable::from_static(
+            &relay,
+            log_spaced(1e-3, 10.0, 161).unwrap(),
+            &Default::default(),
+        )
+        .unwrap();
+        let r = find_limit_cycles(type1(10.0), |a, w| table.interpolate(a, w), &opts()).unwrap();
+        assert_eq!(r.cycles.len(), 1);
+        let a0 = 40.0 / (110.0 * PI);
+        // Table error ≤ h²/8 ≈ 4e-4 in N, hence in a.
+        assert!((r.cycles[0].amplitude / a0 - 1.0).abs() < 5e-4);
+        assert!((r.cycles[0].freq_rad_s / 10f64.sqrt() - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn phase_wrap_matches_linear_margin_convention() {
+        assert_eq!(wrap_pi(PI), PI);
+        assert_eq!(wrap_pi(-PI), PI);
+        assert!((wrap_pi(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-15);
+        assert!((wrap_pi(-0.25) + 0.25).abs() < 1e-15);
+    }
+
+    #[test]
+    fn brent_finds_smooth_and_boundary_minima() {
+        let mut calls = 0;
+        let x = brent_minimise(-2.0, 2.0, 1e-7, |s| {
+            calls += 1;
+            (s - 0.3).powi(2) + 1.0
+        });
+        // A quadratic minimum is located to ~√ε relative to the value.
+        assert!((x - 0.3).abs() < 1e-7 && calls < 15, "{x} in {calls}");
+        // Infeasible beyond 0.7 (as past a turning point of a curve).
+        let x = brent_minimise(
+            -2.0,
+            2.0,
+            1e-7,
+            |s| if s > 0.7 { f64::INFINITY } else { -s },
+        );
+        assert!((x - 0.7).abs() < 1e-6, "{x}");
+    }
+
+    #[test]
+    fn rejects_bad_ranges() {
+        let bad = LimitCycleOptions::new((1.0, 0.5), (0.1, 10.0));
+        assert!(find_limit_cycles(type1(1.0), |_, _| c64::new(1.0, 0.0), &bad).is_err());
+    }
+}

@@ -1,0 +1,277 @@
+//! Tabulated describing functions `N(a, ω)`, built once per sweep.
+
+use super::nonlinearity::StaticNonlinearity;
+use super::sampled::{periodic_describing_function, PeriodicDfOptions, SampledElement};
+use super::static_df::{try_describing_function, QuadratureOptions};
+use super::{invalid, DescribingError};
+use faer::c64;
+
+/// `n` points from `min` to `max` (inclusive) equally spaced in `ln`.
+pub fn log_spaced(min: f64, max: f64, n: usize) -> Result<Vec<f64>, DescribingError> {
+    if !(min.is_finite() && max.is_finite() && min > 0.0 && max > min) {
+        return Err(invalid(
+            "range",
+            format!("need 0 < min < max < ∞, got [{min}, {max}]"),
+        ));
+    }
+    if n < 2 {
+        return Err(invalid("n", format!("need at least 2 points, got {n}")));
+    }
+    let (lo, hi) = (min.ln(), max.ln());
+    let mut v: Vec<f64> = (0..n)
+        .map(|i| (lo + (hi - lo) * i as f64 / (n - 1) as f64).exp())
+        .collect();
+    // Hit the end points exactly despite exp(ln(x)) rounding.
+    v[0] = min;
+    v[n - 1] = max;
+    Ok(v)
+}
+
+/// A describing function tabulated on a grid of amplitudes × frequencies and
+/// interpolated bilinearly in `(ln a, ln ω)` — the DF of a sampled element
+/// costs milliseconds per point, so a sweep builds the table once and every
+/// case interpolates it.
+///
+/// `values[i·freqs.len() + j]` is `N(amplitudes[i], freqs[j])`. A table with a
+/// single frequency describes an ω-independent DF. Outside the grid the value
+/// at the nearest edge is used, so a limit-cycle search should stay inside the
+/// tabulated range.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DfTable {
+    /// Amplitudes, strictly increasing, positive.
+    pub amplitudes: Vec<f64>,
+    /// Frequencies in rad/s, strictly increasing, positive.
+    pub freqs: Vec<f64>,
+    /// Row-major values, amplitude-major.
+    pub values: Vec<c64>,
+}
+
+fn check_axis(what: &'static str, v: &[f64]) -> Result<(), DescribingError> {
+    if v.is_empty() {
+        return Err(invalid(what, "must not be empty"));
+    }
+    if v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
+        return Err(invalid(what, "entries must be positive and finite"));
+    }
+    if v.windows(2).any(|w| w[1] <= w[0]) {
+        return Err(invalid(what, "must be strictly increasing"));
+    }
+    Ok(())
+}
+
+/// Bracketing index and weight of `x` on a sorted grid (clamped).
+fn locate(grid: &[f64], x: f64) -> (usize, f64) {
+    let n = grid.len();
+    if n == 1 || x <= grid[0] {
+        return (0, 0.0);
+    }
+    if x >= grid[n - 1] {
+        return (n - 2, 1.0);
+    }
+    // First index with grid[k] > x, so grid[k-1] ≤ x < grid[k].
+    let k = grid.partition_point(|&g| g <= x);
+    let (lo, hi) = (grid[k - 1], grid[k]);
+    (k - 1, (x / lo).ln() / (hi / lo).ln())
+}
+
+impl DfTable {
+    /// Table from explicit values (validated).
+    pub fn new(
+        amplitudes: Vec<f64>,
+        freqs: Vec<f64>,
+        values: Vec<c64>,
+    ) -> Result<Self, DescribingError> {
+        let t = Self {
+            amplitudes,
+            freqs,
+            values,
+        };
+        t.validate()?;
+        Ok(t)
+    }
+
+    /// Checks the grid and the value count.
+    pub fn validate(&self) -> Result<(), DescribingError> {
+        check_axis("amplitudes", &self.amplitudes)?;
+        check_axis("freqs", &self.freqs)?;
+        let expected = self.amplitudes.len() * self.freqs.len();
+        if self.values.len() != expected {
+            return Err(DescribingError::DimensionMismatch {
+                what: "DF table values",
+                expected: expected.to_string(),
+                got: self.values.len().to_string(),
+            });
+        }
+        if self
+            .values
+            .iter()
+            .any(|v| !(v.re.is_finite() && v.im.is_finite()))
+        {
+            return Err(DescribingError::NonFinite(
+                "tabulating the describing function",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Tabulates `f(a, ω)` on the grid.
+    pub fn tabulate<F>(
+        amplitudes: Vec<f64>,
+        freqs: Vec<f64>,
+        mut f: F,
+    ) -> Result<Self, DescribingError>
+    where
+        F: FnMut(f64, f64) -> Result<c64, DescribingError>,
+    {
+        check_axis("amplitudes", &amplitudes)?;
+        check_axis("freqs", &freqs)?;
+        let mut values = Vec::with_capacity(amplitudes.len() * freqs.len());
+        for &a in &amplitudes {
+            for &w in &freqs {
+                values.push(f(a, w)?);
+            }
+        }
+        Self::new(amplitudes, freqs, values)
+    }
+
+    /// ω-independent table of a static nonlinearity's DF (a single frequency
+    /// column at 1 rad/s).
+    pub fn from_static<N: StaticNonlinearity + ?Sized>(
+        nl: &N,
+        amplitudes: Vec<f64>,
+        options: &QuadratureOptions,
+    ) -> Result<Self, DescribingError> {
+        Self::tabulate(amplitudes, vec![1.0], |a, _| {
+            try_describing_function(nl, a, options)
+        })
+    }
+
+    /// Table of a sampled element's frequency-dependent DF.
+    pub fn from_sampled<E: SampledElement + ?Sized>(
+        element: &mut E,
+        amplitudes: Vec<f64>,
+        freqs: Vec<f64>,
+        options: &PeriodicDfOptions,
+    ) -> Result<Self, DescribingError> {
+        Self::tabulate(amplitudes, freqs, |a, w| {
+            periodic_describing_function(element, a, w, options).map(|r| r.gain)
+        })
+    }
+
+    /// Value at grid node `(i, j)`, if it exists.
+    pub fn value(&self, i: usize, j: usize) -> Option<c64> {
+        if i < self.amplitudes.len() && j < self.freqs.len() {
+            self.values.get(i * self.freqs.len() + j).copied()
+        } else {
+            None
+        }
+    }
+
+    /// Bilinear interpolation in `(ln a, ln ω)`, clamped to the grid. A table
+    /// whose fields were edited into an inconsistent state yields NaN.
+    pub fn interpolate(&self, a: f64, omega: f64) -> c64 {
+        let nw = self.freqs.len();
+        if self.amplitudes.is_empty()
+            || nw == 0
+            || self.values.len() != self.amplitudes.len() * nw
+            || a.is_nan()
+            || omega.is_nan()
+        {
+            return c64::new(f64::NAN, f64::NAN);
+        }
+        let (i, s) = locate(&self.amplitudes, a);
+        let (j, t) = locate(&self.freqs, omega);
+        let at = |i: usize, j: usize| self.values[i * nw + j];
+        let i1 = (i + 1).min(self.amplitudes.len() - 1);
+        let j1 = (j + 1).min(nw - 1);
+        at(i, j) * ((1.0 - s) * (1.0 - t))
+            + at(i1, j) * (s * (1.0 - t))
+            + at(i, j1) * ((1.0 - s) * t)
+            + at(i1, j1) * (s * t)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::nonlinearity::Relay;
+    use super::super::pwm::PulseWidthModulator;
+    use super::*;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn reproduces_functions_bilinear_in_log_coordinates() {
+        let amplitudes = log_spaced(0.01, 10.0, 7).unwrap();
+        let freqs = log_spaced(0.1, 100.0, 5).unwrap();
+        let f = |a: f64, w: f64| c64::new(a.ln() + 2.0 * w.ln() + 0.5 * a.ln() * w.ln(), -a.ln());
+        let table = DfTable::tabulate(amplitudes, freqs, |a, w| Ok(f(a, w))).unwrap();
+        for (a, w) in [
+            (0.01, 0.1),
+            (0.0333, 7.7),
+            (2.2, 99.0),
+            (10.0, 100.0),
+            (0.5, 1.0),
+        ] {
+            assert!(
+                (table.interpolate(a, w) - f(a, w)).norm() < 1e-12,
+                "({a}, {w})"
+            );
+        }
+        // Clamped outside the grid.
+        assert!((table.interpolate(1e-5, 1e4) - f(0.01, 100.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn static_table_interpolates_relay_df_to_second_order() {
+        let relay = Relay::new(1.0).unwrap();
+        let exact = |a: f64| 4.0 / (PI * a);
+        for n in [41, 161] {
+            // 1/a is exp(−u) in u = ln a: linear interpolation between nodes
+            // a cell h apart errs (relatively) by ((1−t) + t·e^{−h})·e^{th} − 1,
+            // ≈ h²/8 at its maximum.
+            let h = (10.0f64 / 1e-3).ln() / (n - 1) as f64;
+            let tol = (0..=10_000)
+                .map(|k| k as f64 / 10_000.0)
+                .map(|t| ((1.0 - t) + t * (-h).exp()) * (t * h).exp() - 1.0)
+                .fold(0.0, f64::max)
+                + 1e-12;
+            let table = DfTable::from_static(
+                &relay,
+                log_spaced(1e-3, 10.0, n).unwrap(),
+                &QuadratureOptions::default(),
+            )
+            .unwrap();
+            let worst = (0..997)
+                .map(|k| 1e-3 * 10f64.powf(4.0 * (k as f64 + 0.5) / 997.0))
+                .map(|a| (table.interpolate(a, 3.0).re / exact(a) - 1.0).abs())
+                .fold(0.0, f64::max);
+            assert!(worst <= tol && worst > 0.9 * tol, "n={n}: {worst} vs {tol}");
+        }
+    }
+
+    #[test]
+    fn sampled_table_matches_direct_evaluation_at_nodes() {
+        let mut pwm = PulseWidthModulator::default();
+        let amplitudes = log_spaced(0.2, 2.0, 3).unwrap();
+        let freqs = log_spaced(0.5, 20.0, 3).unwrap();
+        let opts = PeriodicDfOptions {
+            bias: 0.3,
+            ..PeriodicDfOptions::default()
+        };
+        let table =
+            DfTable::from_sampled(&mut pwm, amplitudes.clone(), freqs.clone(), &opts).unwrap();
+        let direct =
+            periodic_describing_function(&mut pwm, amplitudes[1], freqs[2], &opts).unwrap();
+        assert_eq!(table.interpolate(amplitudes[1], freqs[2]), direct.gain);
+        assert_eq!(table.value(1, 2), Some(direct.gain));
+        assert_eq!(table.value(3, 0), None);
+    }
+
+    #[test]
+    fn rejects_inconsistent_tables() {
+        assert!(DfTable::new(vec![1.0, 2.0], vec![1.0], vec![c64::new(1.0, 0.0)]).is_err());
+        assert!(DfTable::new(vec![2.0, 1.0], vec![1.0], vec![c64::new(1.0, 0.0); 2]).is_err());
+        let mut t = DfTable::new(vec![1.0, 2.0], vec![1.0], vec![c64::new(1.0, 0.0); 2]).unwrap();
+        t.values.pop();
+        assert!(t.interpolate(1.5, 1.0).re.is_nan());
+    }
+}
