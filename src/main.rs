@@ -392,7 +392,7 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
                 "gm_low_db": opt(m.gm_low_db), "gm_low_freq_rad_s": opt(m.gm_low_freq_rad_s),
                 "gm_high_db": opt(m.gm_high_db), "gm_high_freq_rad_s": opt(m.gm_high_freq_rad_s),
                 "pm_deg": opt(m.pm_deg), "pm_freq_rad_s": opt(m.pm_freq_rad_s), "dm_s": opt(m.dm_s),
-                "flex_gm_db": opt(m.flex_gm_db),
+                "flex_gm_db": opt(m.flex_gm_db), "flex_peak_freq_rad_s": opt(m.flex_peak_freq_rad_s),
                 "crossovers": m.crossovers.iter().map(|c| json!({
                     "kind": match c.kind { disperse_engine::margins::CrossoverKind::Gain => "gain", disperse_engine::margins::CrossoverKind::Phase => "phase" },
                     "freq_rad_s": c.freq_rad_s, "margin": c.margin,

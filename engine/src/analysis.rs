@@ -59,28 +59,102 @@ pub struct EigenSummary {
     pub min_zeta_wn_rad_s: f64,
     /// Eigenvalues of the closed loop without its neutral states (see [`neutral_states`]).
     pub eigenvalues: Vec<c64>,
-    /// States with a structurally zero eigenvalue left out of the stability test.
+    /// States that cannot influence the feedback core (see [`neutral_states`]) and their
+    /// eigenvalues; `stable` also requires these to have Re ≤ 0.
     pub neutral_states: Vec<String>,
+    pub neutral_eigenvalues: Vec<c64>,
 }
 
-/// States that nothing depends on (their column of A is zero): each contributes an exact zero
-/// eigenvalue that no feedback can move, e.g. the heading ψ when no loop feeds it back. They
-/// are left out of the stability test, which is then about the dynamics that matter.
+/// States that cannot influence the feedback core of the closed loop, i.e. the largest
+/// strongly connected set of states (j influences i when A[i, j] ≠ 0). Ordering them last makes
+/// A block triangular, so the eigenvalues split into those of the core side and those of these
+/// states. Here they are the heading ψ (no loop feeds it back: an exact zero eigenvalue that
+/// no feedback can move), the delay states of its estimate, and integrators of signals that a
+/// configuration leaves unused. They are left out of the stability test, which is then about
+/// the dynamics the loops act on; they are listed by name in the summary.
 pub fn neutral_states(a: &Mat<f64>) -> Vec<usize> {
-    (0..a.ncols())
-        .filter(|&j| (0..a.nrows()).all(|i| a[(i, j)] == 0.0))
-        .collect()
+    let n = a.nrows();
+    let core = largest_scc(a);
+    // Everything with a path into the core matters.
+    let mut matters = vec![false; n];
+    let mut stack: Vec<usize> = core;
+    for &i in &stack {
+        matters[i] = true;
+    }
+    while let Some(i) = stack.pop() {
+        for j in 0..n {
+            if !matters[j] && a[(i, j)] != 0.0 {
+                matters[j] = true;
+                stack.push(j);
+            }
+        }
+    }
+    (0..n).filter(|&j| !matters[j]).collect()
 }
 
-/// Closed-loop eigenvalues with the neutral states removed (A is block triangular in them).
+/// The largest strongly connected component of the influence graph (Kosaraju, iterative).
+fn largest_scc(a: &Mat<f64>) -> Vec<usize> {
+    let n = a.nrows();
+    let edge = |from: usize, to: usize| from != to && a[(to, from)] != 0.0;
+    // First pass: finishing order on the forward graph.
+    let mut seen = vec![false; n];
+    let mut order = Vec::with_capacity(n);
+    for s in 0..n {
+        if seen[s] {
+            continue;
+        }
+        seen[s] = true;
+        let mut stack = vec![(s, 0usize)];
+        while let Some(&mut (v, ref mut next)) = stack.last_mut() {
+            if let Some(w) = (*next..n).find(|&w| edge(v, w) && !seen[w]) {
+                *next = w + 1;
+                seen[w] = true;
+                stack.push((w, 0));
+            } else {
+                order.push(v);
+                stack.pop();
+            }
+        }
+    }
+    // Second pass on the reversed graph, in reverse finishing order.
+    let mut comp = vec![usize::MAX; n];
+    let mut best: Vec<usize> = Vec::new();
+    for &s in order.iter().rev() {
+        if comp[s] != usize::MAX {
+            continue;
+        }
+        let mut members = vec![s];
+        comp[s] = s;
+        let mut k = 0;
+        while k < members.len() {
+            let v = members[k];
+            for w in 0..n {
+                if comp[w] == usize::MAX && edge(w, v) {
+                    comp[w] = s;
+                    members.push(w);
+                }
+            }
+            k += 1;
+        }
+        if members.len() > best.len() {
+            best = members;
+        }
+    }
+    best
+}
+
+/// Closed-loop eigenvalues with the neutral states split off (A is block triangular in them).
 pub fn closed_loop_eigen(config: Config, cl: &StateSpace) -> Result<EigenSummary, AnalysisError> {
     let drop = neutral_states(&cl.a);
     let keep: Vec<usize> = (0..cl.nx()).filter(|j| !drop.contains(j)).collect();
     let a = Mat::from_fn(keep.len(), keep.len(), |i, j| cl.a[(keep[i], keep[j])]);
-    let ev = a
-        .eigenvalues()
-        .map_err(|_| AnalysisError::Eigen(config.name()))?;
+    let ev = a.eigenvalues().map_err(|_| AnalysisError::Eigen(config.name()))?;
     let mut s = summarise(config, ev);
+    if !drop.is_empty() {
+        let an = Mat::from_fn(drop.len(), drop.len(), |i, j| cl.a[(drop[i], drop[j])]);
+        s.neutral_eigenvalues = an.eigenvalues().map_err(|_| AnalysisError::Eigen(config.name()))?;
+        s.stable &= s.neutral_eigenvalues.iter().all(|z| z.re <= 0.0);
+    }
     s.neutral_states = drop.iter().map(|&j| cl.states[j].clone()).collect();
     Ok(s)
 }
@@ -133,6 +207,7 @@ pub fn summarise(config: Config, eigenvalues: Vec<c64>) -> EigenSummary {
         min_zeta_wn_rad_s: min_wn,
         eigenvalues,
         neutral_states: Vec::new(),
+        neutral_eigenvalues: Vec::new(),
     }
 }
 

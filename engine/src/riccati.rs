@@ -32,7 +32,9 @@
 //!    eigenvalues of `A` near the axis and reported as [`RiccatiError::NotStabilizable`] or
 //!    [`RiccatiError::NotDetectable`], which tells a designer what to fix (e.g. an integrator
 //!    state left out of `Q`). Only near-axis modes are tested because unstable uncontrollable
-//!    modes off the axis are caught more cheaply by the closed-loop checks below.
+//!    modes off the axis are caught more cheaply by the closed-loop checks below. Should a
+//!    later stage fail, the tests are repeated with looser tolerances to name the cause: the
+//!    computed eigenvalues of a chain of k integrators are off by about `ε^{1/k}`.
 //! 4. **Matrix sign function** of `H = [[A, −G], [−Q, −Aᵀ]]` by Newton's iteration with
 //!    determinant scaling, in Byers' symmetric form: `W = JH` is symmetric, and iterating on
 //!    `W` keeps the Hamiltonian structure exactly (eigenvalues stay in `±λ` pairs).
@@ -44,12 +46,15 @@
 //!    defect-correction form `A_cᵀΔ + ΔA_c = −𝓡(X)`, `X⁺ = X + Δ`, where `𝓡` is the CARE
 //!    residual. In that form an inexact Lyapunov solve only slows convergence down (like
 //!    iterative refinement), so the attainable residual is set by how accurately `𝓡(X)` can be
-//!    evaluated, not by the conditioning of the Lyapunov operator. The Lyapunov equations are
-//!    solved with the sign function of `[[A_cᵀ, W], [0, −A_c]]` (Roberts' iteration): it needs
-//!    only inverses, is backward stable enough for a refinement step, does not need `A_c` to be
-//!    diagonalisable (closed loops of LQR designs are often close to defective, which rules out
-//!    an eigenvector-based Bartels–Stewart), and as a by-product it proves `A_c` Hurwitz, since
-//!    it converges to `−I` only then.
+//!    evaluated (see [`CareSolution::residual`]), not by the accuracy of the Lyapunov solver. The
+//!    Lyapunov equations are solved with the sign function of `[[A_cᵀ, W], [0, −A_c]]`
+//!    (Roberts' iteration). Bartels–Stewart on a real Schur form would be more accurate but
+//!    faer's Schur form is private; the complex eigenvector variant needs `A_c` diagonalisable
+//!    with well-conditioned eigenvectors, which LQR closed loops (often close to defective)
+//!    do not guarantee. The sign iteration needs only inverses, its relative error grows with
+//!    the conditioning of `A_c` (about 1e-9 at κ(A_c) = 1e7) but the refinement only needs it
+//!    below 1, and as a by-product it proves `A_c` Hurwitz, since it converges to `−I` only
+//!    then.
 //! 7. **Checks.** The result is unscaled, symmetrised, its relative residual evaluated in the
 //!    caller's coordinates, and the closed-loop poles computed; a closed loop that is not
 //!    Hurwitz is [`RiccatiError::NotStabilizable`].
@@ -79,6 +84,12 @@ const AXIS_TOL: f64 = 1e-7;
 /// `RANK_TOL · ‖A‖_F`.
 const RANK_TOL: f64 = 1e-7;
 
+/// Axis and rank tolerances of the second screening, run only after the sign iteration has
+/// failed, to name the cause. A Jordan block of size k at 0 (a chain of k integrators) has
+/// computed eigenvalues off by about `ε^{1/k}·‖A‖`, beyond [`AXIS_TOL`] for k ≥ 3; once the
+/// iteration has failed a false alarm costs nothing, so these cover chains of four.
+const DIAGNOSIS_TOL: f64 = 1e-3;
+
 /// Iteration cap of both sign-function iterations. With determinant scaling they need about
 /// `log₂` of the spread of the eigenvalue magnitudes plus a handful of quadratic steps; a
 /// hundred is reached only when eigenvalues sit on the imaginary axis.
@@ -104,6 +115,11 @@ const MAX_NEWTON_STEPS: usize = 40;
 /// floor has been reached.
 const NEWTON_FLOOR_BELOW: f64 = 1e-8;
 
+/// Above [`NEWTON_FLOOR_BELOW`], this many consecutive steps without a new best residual end
+/// the refinement: the Lyapunov solves are too inexact to contract (closed loops conditioned
+/// beyond about 1e8), and more steps would only cost time.
+const NEWTON_MAX_NON_IMPROVING: usize = 5;
+
 /// Largest relative residual (see [`CareSolution::residual`]) returned as a solution, about
 /// `√ε`: anything larger is reported as [`RiccatiError::NoConvergence`].
 const ACCEPT_RESIDUAL: f64 = 1.5e-8;
@@ -121,10 +137,10 @@ pub struct CareSolution {
     /// `‖AᵀX + XA − XGX + Q‖_F / (‖Q‖_F + 2‖AᵀX‖_F + ‖XGX‖_F)` with `G = BR⁻¹Bᵀ`, evaluated in
     /// the caller's coordinates (0 when numerator and denominator are both 0).
     ///
-    /// The denominator is the size of the terms actually summed, so the measure is a normwise
-    /// backward error: about `ε` for a solution that is exact to rounding, independent of the
-    /// units of `A`, `B`, `Q` and `R` (a `max(1, …)` floor would make it absolute and hide
-    /// errors on problems with small weights).
+    /// The denominator is the size of the terms actually summed, so the measure is relative and
+    /// independent of the units of `A`, `B`, `Q` and `R` (a `max(1, …)` floor would make it
+    /// absolute and hide errors on problems with small weights). A solution exact to rounding
+    /// gives about 1e-16 … 1e-13; `XGX` is evaluated as `FFᵀ`, `F = XBL⁻ᵀ`, `R = LLᵀ`.
     pub residual: f64,
     /// Newton–Kleinman steps that led to the returned `X` after the sign-function start.
     pub newton_steps: usize,
@@ -278,29 +294,72 @@ fn solve(
     r: MatRef<'_, f64>,
 ) -> Result<Design, RiccatiError> {
     let p = Problem::new(a, b, q, r)?;
+    let bal = Balanced::new(&p);
+    let open_loop = eigenvalues(bal.a.as_ref())?;
+    let screen = |axis_tol, rank_tol| {
+        screen_imaginary_axis_modes(
+            bal.a.as_ref(),
+            bal.b_hat.as_ref(),
+            bal.q.as_ref(),
+            &open_loop,
+            axis_tol,
+            rank_tol,
+        )
+    };
+    screen(AXIS_TOL, RANK_TOL)?;
+    // A numerical failure after a clean first screening is most often a defective mode on the
+    // axis (a chain of integrators) whose computed eigenvalues the first screening missed, so
+    // the looser screening gets to name the cause before the failure is reported as such.
+    design(&p, &bal, &open_loop).map_err(|failure| match screen(DIAGNOSIS_TOL, DIAGNOSIS_TOL) {
+        Err(cause) => cause,
+        Ok(()) => failure,
+    })
+}
+
+/// The problem in the balanced coordinates `x = Dx̃` of [`symplectic_balance`].
+struct Balanced {
+    /// Diagonal of `D` (powers of two).
+    d: Vec<f64>,
+    /// `D⁻¹AD`.
+    a: Mat<f64>,
+    /// `D⁻¹GD⁻¹`.
+    g: Mat<f64>,
+    /// `DQD`.
+    q: Mat<f64>,
+    /// `D⁻¹B̂`.
+    b_hat: Mat<f64>,
+}
+
+impl Balanced {
+    fn new(p: &Problem) -> Self {
+        let n = p.a.nrows();
+        let d = symplectic_balance(p.a.as_ref(), p.g.as_ref(), p.q.as_ref());
+        Self {
+            a: Mat::from_fn(n, n, |i, j| p.a[(i, j)] * d[j] / d[i]),
+            g: Mat::from_fn(n, n, |i, j| p.g[(i, j)] / (d[i] * d[j])),
+            q: Mat::from_fn(n, n, |i, j| p.q[(i, j)] * d[i] * d[j]),
+            b_hat: Mat::from_fn(n, p.b_hat.ncols(), |i, j| p.b_hat[(i, j)] / d[i]),
+            d,
+        }
+    }
+}
+
+/// The numerical phase: sign function, refinement, unscaling and closed-loop checks.
+fn design(p: &Problem, bal: &Balanced, open_loop: &[c64]) -> Result<Design, RiccatiError> {
     let n = p.a.nrows();
-
-    // Balanced coordinates: x = D x̃.
-    let d = symplectic_balance(p.a.as_ref(), p.g.as_ref(), p.q.as_ref());
-    let ab = Mat::from_fn(n, n, |i, j| p.a[(i, j)] * d[j] / d[i]);
-    let gb = Mat::from_fn(n, n, |i, j| p.g[(i, j)] / (d[i] * d[j]));
-    let qb = Mat::from_fn(n, n, |i, j| p.q[(i, j)] * d[i] * d[j]);
-    let bb = Mat::from_fn(n, p.b_hat.ncols(), |i, j| p.b_hat[(i, j)] / d[i]);
-
-    let open_loop = eigenvalues(ab.as_ref())?;
-    screen_imaginary_axis_modes(ab.as_ref(), bb.as_ref(), qb.as_ref(), &open_loop)?;
+    let d = &bal.d;
 
     // Q = 0 with A Hurwitz: X = 0 exactly. Handled apart because every iterate would be pure
     // rounding noise whose relative residual is O(1).
-    let hurwitz_margin = HURWITZ_MARGIN * ab.norm_l2();
+    let hurwitz_margin = HURWITZ_MARGIN * bal.a.norm_l2();
     let q_is_zero = (0..n).all(|j| (0..n).all(|i| p.q[(i, j)] == 0.0));
     let (xb, newton_steps) = if q_is_zero && open_loop.iter().all(|l| l.re < -hurwitz_margin) {
         (Mat::zeros(n, n), 0)
     } else {
-        let w = hamiltonian_sign(ab.as_ref(), gb.as_ref(), qb.as_ref())
+        let w = hamiltonian_sign(bal.a.as_ref(), bal.g.as_ref(), bal.q.as_ref())
             .map_err(|f| f.into_error(Stage::HamiltonianSign))?;
         let x0 = stable_subspace_solution(w.as_ref())?;
-        let refined = newton_kleinman(ab.as_ref(), bb.as_ref(), qb.as_ref(), x0)?;
+        let refined = newton_kleinman(bal.a.as_ref(), bal.b_hat.as_ref(), bal.q.as_ref(), x0)?;
         (refined.x, refined.steps)
     };
 
@@ -541,7 +600,8 @@ fn pow2(e: i32) -> f64 {
     2.0f64.powi(e)
 }
 
-/// Hautus tests on the modes of `A` that lie on the imaginary axis (see [`AXIS_TOL`]): an
+/// Hautus tests on the modes of `A` within `axis_tol·‖A‖_F` of the imaginary axis, with rank
+/// threshold `rank_tol·‖A‖_F` (see [`AXIS_TOL`], [`RANK_TOL`]): an
 /// uncontrollable one means `(A, B)` is not stabilisable, one not seen by `Q` means the
 /// Hamiltonian has eigenvalues on the axis. Both make the stabilising solution nonexistent and
 /// the sign iteration chaotic, so they are diagnosed before it runs. `b_hat` is `BL⁻ᵀ` (same
@@ -551,6 +611,8 @@ fn screen_imaginary_axis_modes(
     b_hat: MatRef<'_, f64>,
     q: MatRef<'_, f64>,
     modes: &[c64],
+    axis_tol: f64,
+    rank_tol: f64,
 ) -> Result<(), RiccatiError> {
     let n = a.nrows();
     let m = b_hat.ncols();
@@ -579,7 +641,7 @@ fn screen_imaginary_axis_modes(
     let axis_modes: Vec<c64> = modes
         .iter()
         .copied()
-        .filter(|l| l.re.abs() <= AXIS_TOL * scale && l.im >= 0.0)
+        .filter(|l| l.re.abs() <= axis_tol * scale && l.im >= 0.0)
         .collect();
     let shifted = |i: usize, j: usize, lambda: c64| {
         let aij = c64::new(a[(i, j)], 0.0);
@@ -597,7 +659,7 @@ fn screen_imaginary_axis_modes(
                 c64::new(b_n[(i, j - n)], 0.0)
             }
         });
-        if smallest_singular_value(hautus.as_ref())? <= RANK_TOL * scale {
+        if smallest_singular_value(hautus.as_ref())? <= rank_tol * scale {
             return Err(RiccatiError::NotStabilizable);
         }
     }
@@ -609,7 +671,7 @@ fn screen_imaginary_axis_modes(
                 c64::new(q_n[(i - n, j)], 0.0)
             }
         });
-        if smallest_singular_value(hautus.as_ref())? <= RANK_TOL * scale {
+        if smallest_singular_value(hautus.as_ref())? <= rank_tol * scale {
             return Err(RiccatiError::NotDetectable);
         }
     }
@@ -848,7 +910,8 @@ struct Refined {
 /// Newton–Kleinman iteration in defect-correction form from a (presumed) stabilising `x0`.
 ///
 /// Keeps the iterate with the smallest residual. Stops at the rounding floor (no decrease once
-/// below [`NEWTON_FLOOR_BELOW`]), on a negligible step, or when a later closed loop stops being
+/// below [`NEWTON_FLOOR_BELOW`]), on a negligible step, after
+/// [`NEWTON_MAX_NON_IMPROVING`] steps without progress, or when a later closed loop stops being
 /// Hurwitz (possible only with indefinite `Q`). A non-Hurwitz closed loop at the start means the
 /// stable subspace has no graph form `[I; X]`: `(A, B)` is not stabilisable.
 fn newton_kleinman(
@@ -861,6 +924,7 @@ fn newton_kleinman(
     let (mut res, mut rho) = care_residual(a, b_hat, q, x0.as_ref());
     let mut x = x0;
     let mut best = (x.clone(), rho, 0usize);
+    let mut non_improving = 0;
     for step in 1..=MAX_NEWTON_STEPS {
         if rho == 0.0 {
             break;
@@ -885,8 +949,14 @@ fn newton_kleinman(
         let improved = next_rho < best.1;
         if improved {
             best = (next.clone(), next_rho, step);
+            non_improving = 0;
+        } else {
+            non_improving += 1;
         }
-        if negligible || (!improved && best.1 < NEWTON_FLOOR_BELOW) {
+        if negligible
+            || (!improved && best.1 < NEWTON_FLOOR_BELOW)
+            || non_improving >= NEWTON_MAX_NON_IMPROVING
+        {
             break;
         }
         x = next;
@@ -1284,6 +1354,18 @@ mod tests {
         // Q = 0 on a plant with an integrator.
         let a = mat(&[&[0.0, 1.0], &[0.0, -1.0]]);
         let q = Mat::<f64>::zeros(2, 2);
+        let err = solve_care(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()).unwrap_err();
+        assert!(matches!(err, RiccatiError::NotDetectable), "{err:?}");
+        // Triple integrator in mixed coordinates, position unweighted: the computed eigenvalues
+        // of the Jordan block are off by ~ε^{1/3}, beyond the first screening; the sign
+        // iteration fails and the second, looser screening names the cause.
+        let chain = mat(&[&[0.0, 1.0, 0.0], &[0.0, 0.0, 1.0], &[0.0, 0.0, 0.0]]);
+        let t = mat(&[&[1.0, 0.2, -0.1], &[0.3, 1.0, 0.1], &[-0.2, 0.1, 1.0]]);
+        let t_inv = t.partial_piv_lu().inverse();
+        let a = &t * &chain * &t_inv;
+        let b = &t * mat(&[&[0.0], &[0.0], &[1.0]]);
+        let q_modal = mat(&[&[0.0, 0.0, 0.0], &[0.0, 1.0, 0.0], &[0.0, 0.0, 1.0]]);
+        let q = symmetrised((t_inv.transpose() * &q_modal * &t_inv).as_ref());
         let err = solve_care(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()).unwrap_err();
         assert!(matches!(err, RiccatiError::NotDetectable), "{err:?}");
     }

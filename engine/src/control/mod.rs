@@ -64,6 +64,11 @@ pub struct Design {
     /// Turn-coordination gain g·cos γ₀/V₀.
     pub k_turn: f64,
     pub filter: FlexFilter,
+    /// Gains of ∫Nz (g·s) into the aero pitch demand (rad/s² per g·s) and the RCS a_z demand
+    /// (ft/s² per g·s): phugoid damping, the source's "Nz and Nz-integral feedback".
+    pub nz_integral_gain_aero: f64,
+    pub nz_integral_gain_rcs: f64,
+    pub gravity_ft_s2: f64,
     /// The design models (for reports and tests): pitch (4 states) and lateral (5 states),
     /// with their aero and RCS input matrices.
     pub pitch_model: DesignModel,
@@ -261,13 +266,16 @@ pub fn design(v: &Vehicle) -> Result<Design, ControlError> {
             notch_width: c.flex_notch_width,
             notch_depth: c.flex_notch_depth,
         },
+        nz_integral_gain_aero: c.nz_integral_gain_aero,
+        nz_integral_gain_rcs: c.nz_integral_gain_rcs,
+        gravity_ft_s2: v.flight.gravity_ft_s2,
         pitch_model: pm,
         lateral_model: lm,
     })
 }
 
 /// Plant outputs the controller reads, in its input order.
-pub const CONTROLLER_INPUTS: [&str; 7] = [
+pub const CONTROLLER_INPUTS: [&str; 8] = [
     "gyro_p",
     "gyro_q",
     "gyro_r",
@@ -275,14 +283,15 @@ pub const CONTROLLER_INPUTS: [&str; 7] = [
     "beta_est",
     "phi_est",
     "theta_est",
+    "accel_z",
 ];
 
 /// The controller as a state-space system from [`CONTROLLER_INPUTS`] (body-axis plant outputs)
 /// to the seven demands in [`ALL_LOOPS`] order, with `filters` switching the flex filters on.
 pub fn controller_ss(d: &Design, filters: bool) -> StateSpace {
     let nf = if filters { 12 } else { 0 };
-    let n = nf + 3; // filters, then ∫α, μ = ∫p_s, ∫β
-    let (ia, imu, ib) = (nf, nf + 1, nf + 2);
+    let n = nf + 4; // filters, then ∫α, μ = ∫p_s, ∫β, ∫Nz
+    let (ia, imu, ib, inz) = (nf, nf + 1, nf + 2, nf + 3);
     let ny = CONTROLLER_INPUTS.len();
     let mut a = Mat::zeros(n, n);
     let mut b = Mat::zeros(n, ny);
@@ -327,6 +336,8 @@ pub fn controller_ss(d: &Design, filters: bool) -> StateSpace {
         b[(imu, j)] += ps_u[j];
     }
     b[(ib, 4)] = 1.0;
+    // ∫Nz with Nz = −a_z/g (load factor, positive up).
+    b[(inz, 7)] = -1.0 / d.gravity_ft_s2;
     // Design-state vectors as rows.
     let unit_u = |j: usize| {
         let mut u = vec![0.0; ny];
@@ -373,6 +384,9 @@ pub fn controller_ss(d: &Design, filters: bool) -> StateSpace {
     put(4, d.k_lateral_aero.as_ref(), 0, &lat);
     put(5, d.k_pitch_aero.as_ref(), 0, &pitch);
     put(6, d.k_lateral_aero.as_ref(), 1, &lat);
+    // Phugoid damping by Nz-integral feedback into the pitch demands.
+    c[(5, inz)] -= d.nz_integral_gain_aero;
+    c[(3, inz)] -= d.nz_integral_gain_rcs;
     let mut states: Vec<String> = Vec::new();
     if filters {
         for ch in ["p", "q", "r"] {
@@ -381,7 +395,7 @@ pub fn controller_ss(d: &Design, filters: bool) -> StateSpace {
             }
         }
     }
-    states.extend(["int_alpha", "mu", "int_beta"].map(String::from));
+    states.extend(["int_alpha", "mu", "int_beta", "int_nz"].map(String::from));
     StateSpace {
         a,
         b,

@@ -293,6 +293,9 @@ pub struct ControllerDesign {
     pub flex_notch_rad_s: f64,
     pub flex_notch_width: f64,
     pub flex_notch_depth: f64,
+    /// ∫Nz feedback gains into the aero pitch and RCS a_z demands (phugoid damping).
+    pub nz_integral_gain_aero: f64,
+    pub nz_integral_gain_rcs: f64,
 }
 
 /// A complete vehicle description.

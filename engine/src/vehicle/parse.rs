@@ -582,6 +582,8 @@ fn controller(t: &Tbl) -> Result<ControllerDesign, InputError> {
         flex_notch_depth: t.f64_where("flex_notch_depth", "a depth in (0, 1]", |x| {
             x > 0.0 && x <= 1.0
         })?,
+        nz_integral_gain_aero: t.f64_or("nz_integral_gain_aero", 0.0)?,
+        nz_integral_gain_rcs: t.f64_or("nz_integral_gain_rcs", 0.0)?,
     };
     t.finish(&[])?;
     Ok(out)

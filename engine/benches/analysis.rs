@@ -1,0 +1,32 @@
+//! Full nominal analysis of one case (3 closed-loop eigenvalue problems plus all 14
+//! loop-at-a-time margins), single-threaded, on the full flex model and the rigid body.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use disperse_engine::analysis::{analyze_case, AnalysisOptions};
+use disperse_engine::control::design;
+use disperse_engine::plant::PlantOptions;
+use disperse_engine::vehicle::builtin;
+use std::hint::black_box;
+
+fn analysis(c: &mut Criterion) {
+    let (_, v) = builtin("shuttle-entry").unwrap();
+    let d = design(&v).unwrap();
+    let full = AnalysisOptions::default();
+    let rigid = AnalysisOptions {
+        plant: Some(PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination)),
+        flex_filters: false,
+        ..AnalysisOptions::default()
+    };
+    let mut g = c.benchmark_group("analysis");
+    g.sample_size(10);
+    g.bench_function("full_flex_case", |b| b.iter(|| black_box(analyze_case(black_box(&v), &d, &full).unwrap())));
+    g.bench_function("rigid_case", |b| b.iter(|| black_box(analyze_case(black_box(&v), &d, &rigid).unwrap())));
+    g.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().measurement_time(std::time::Duration::from_secs(5)).warm_up_time(std::time::Duration::from_secs(1));
+    targets = analysis
+}
+criterion_main!(benches);
