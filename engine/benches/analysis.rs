@@ -13,14 +13,21 @@ fn analysis(c: &mut Criterion) {
     let d = design(&v).unwrap();
     let full = AnalysisOptions::default();
     let rigid = AnalysisOptions {
-        plant: Some(PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination)),
+        plant: Some(PlantOptions::rigid(
+            v.options.rate_axes,
+            v.options.turn_coordination,
+        )),
         flex_filters: false,
         ..AnalysisOptions::default()
     };
     let mut g = c.benchmark_group("analysis");
     g.sample_size(10);
-    g.bench_function("full_flex_case", |b| b.iter(|| black_box(analyze_case(black_box(&v), &d, &full).unwrap())));
-    g.bench_function("rigid_case", |b| b.iter(|| black_box(analyze_case(black_box(&v), &d, &rigid).unwrap())));
+    g.bench_function("full_flex_case", |b| {
+        b.iter(|| black_box(analyze_case(black_box(&v), &d, &full).unwrap()))
+    });
+    g.bench_function("rigid_case", |b| {
+        b.iter(|| black_box(analyze_case(black_box(&v), &d, &rigid).unwrap()))
+    });
     g.finish();
 }
 

@@ -5,7 +5,9 @@
 mod common;
 use common::{json_mat, mat_json, run_oracle};
 use disperse_engine::analysis::{analyze_case, loop_at_a_time, AnalysisOptions, CaseModel};
-use disperse_engine::control::{controller_ss, design, design_models, open_loop_ss, Config, LoopId, CONFIGS};
+use disperse_engine::control::{
+    controller_ss, design, design_models, open_loop_ss, Config, LoopId, CONFIGS,
+};
 use disperse_engine::plant::{DelayModel, PlantOptions};
 use disperse_engine::vehicle::{builtin, Vehicle};
 use faer::Mat;
@@ -49,7 +51,11 @@ fn shuttle_lqr_gains_match_scipy() {
         let err = (*k - &ks).norm_l2() / ks.norm_l2();
         assert!(err < 1e-8, "design step {i}: |K - K_scipy|/|K| = {err:e}");
         // The design closed loop is stable.
-        assert!(r["poles_re"].as_array().unwrap().iter().all(|x| x.as_f64().unwrap() < 0.0));
+        assert!(r["poles_re"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|x| x.as_f64().unwrap() < 0.0));
     }
 }
 
@@ -61,7 +67,10 @@ fn shuttle_lqr_gains_match_scipy() {
 fn schur_complement_equals_broken_loop_state_space() {
     let v = shuttle();
     let d = design(&v).unwrap();
-    let opts = AnalysisOptions { margin_delays: DelayModel::Pade, ..AnalysisOptions::default() };
+    let opts = AnalysisOptions {
+        margin_delays: DelayModel::Pade,
+        ..AnalysisOptions::default()
+    };
     let model = CaseModel::new(&v, &d, &opts).unwrap();
     for cfg in CONFIGS {
         for lp in cfg.loops() {
@@ -71,14 +80,27 @@ fn schur_complement_equals_broken_loop_state_space() {
                 let a = loop_at_a_time(&model.loop_transfer(w), lp, &others);
                 let b = ss.freq_response(w)[(0, 0)];
                 let rel = (a - b).norm() / b.norm().max(1e-300);
-                assert!(rel < 1e-7, "{}/{} at {w}: {a} vs {b} ({rel:e})", cfg.name(), lp.name());
+                assert!(
+                    rel < 1e-7,
+                    "{}/{} at {w}: {a} vs {b} ({rel:e})",
+                    cfg.name(),
+                    lp.name()
+                );
             }
         }
     }
 }
 
-fn margins_of(a: &disperse_engine::analysis::CaseAnalysis, cfg: Config, lp: LoopId) -> &disperse_engine::margins::LoopMargins {
-    &a.loops.iter().find(|l| l.config == cfg && l.lp == lp).unwrap().margins
+fn margins_of(
+    a: &disperse_engine::analysis::CaseAnalysis,
+    cfg: Config,
+    lp: LoopId,
+) -> &disperse_engine::margins::LoopMargins {
+    &a.loops
+        .iter()
+        .find(|l| l.config == cfg && l.lp == lp)
+        .unwrap()
+        .margins
 }
 
 /// The rebuilt Shuttle against the source's statements (engine/VALIDATION.md explains the
@@ -90,18 +112,31 @@ fn nominal_rigid_shuttle_against_the_source() {
     let v = shuttle();
     let d = design(&v).unwrap();
     let opts = AnalysisOptions {
-        plant: Some(PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination)),
+        plant: Some(PlantOptions::rigid(
+            v.options.rate_axes,
+            v.options.turn_coordination,
+        )),
         flex_filters: false,
         ..AnalysisOptions::default()
     };
     let a = analyze_case(&v, &d, &opts).unwrap();
-    let pm = margins_of(&a, Config::AeroOnly, LoopId::PitchAero).pm_deg.unwrap();
+    let pm = margins_of(&a, Config::AeroOnly, LoopId::PitchAero)
+        .pm_deg
+        .unwrap();
     assert!((pm - 69.0).abs() < 8.0, "rigid pitch aero-only PM {pm}");
     let rcs = margins_of(&a, Config::Blended, LoopId::PitchRcs);
-    assert!(rcs.gm_high_db.is_none() && rcs.gm_low_db.is_none(), "pitch RCS gain margin is infinite: {rcs:?}");
+    assert!(
+        rcs.gm_high_db.is_none() && rcs.gm_low_db.is_none(),
+        "pitch RCS gain margin is infinite: {rcs:?}"
+    );
     for e in &a.eigen {
         if e.config != Config::AeroOnly {
-            assert!(e.stable, "{} unstable: max Re {}", e.config.name(), e.max_real);
+            assert!(
+                e.stable,
+                "{} unstable: max Re {}",
+                e.config.name(),
+                e.max_real
+            );
         }
     }
 }
@@ -116,15 +151,27 @@ fn nominal_flex_shuttle_is_gain_stabilised() {
     let a = analyze_case(&v, &d, &AnalysisOptions::default()).unwrap();
     for e in &a.eigen {
         if e.config != Config::AeroOnly {
-            assert!(e.stable, "{} unstable: max Re {}", e.config.name(), e.max_real);
+            assert!(
+                e.stable,
+                "{} unstable: max Re {}",
+                e.config.name(),
+                e.max_real
+            );
         }
     }
     for l in &a.loops {
         let m = &l.margins;
         let f = m.flex_gm_db.unwrap();
-        assert!(f >= 6.0, "{}/{}: flex gain margin {f} dB", l.config.name(), l.lp.name());
+        assert!(
+            f >= 6.0,
+            "{}/{}: flex gain margin {f} dB",
+            l.config.name(),
+            l.lp.name()
+        );
     }
-    let pm = margins_of(&a, Config::AeroOnly, LoopId::PitchAero).pm_deg.unwrap();
+    let pm = margins_of(&a, Config::AeroOnly, LoopId::PitchAero)
+        .pm_deg
+        .unwrap();
     assert!(pm > 20.0, "flex pitch aero-only PM {pm}");
     // The controller with filters has 12 filter states and 4 integrators.
     assert_eq!(controller_ss(&d, true).nx(), 16);

@@ -10,7 +10,9 @@ use std::process::{Command, Stdio};
 
 /// Path of a script under the repository's `tests/oracles/`.
 pub fn oracle_script(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/oracles").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/oracles")
+        .join(name)
 }
 
 /// Runs `tests/oracles/<script>` with `input` on stdin and parses its stdout as JSON.
@@ -50,6 +52,10 @@ pub fn mat_json(m: faer::MatRef<'_, f64>) -> serde_json::Value {
 pub fn json_mat(v: &serde_json::Value) -> faer::Mat<f64> {
     let rows = v.as_array().expect("matrix rows");
     let n = rows.len();
-    let m = if n == 0 { 0 } else { rows[0].as_array().unwrap().len() };
+    let m = if n == 0 {
+        0
+    } else {
+        rows[0].as_array().unwrap().len()
+    };
     faer::Mat::from_fn(n, m, |i, j| rows[i][j].as_f64().unwrap())
 }
