@@ -53,6 +53,9 @@ struct AnalyzeArgs {
     /// Print machine-readable JSON.
     #[arg(long)]
     json: bool,
+    /// Skip the describing-function limit-cycle check of the RCS loops.
+    #[arg(long)]
+    no_df: bool,
     /// Analysis grid density (points per decade, before resonance clustering).
     #[arg(long, default_value_t = 60)]
     per_decade: usize,
@@ -355,7 +358,7 @@ fn fmt_opt(x: Option<f64>, prec: usize) -> String {
 }
 
 fn analyze(args: &AnalyzeArgs) -> Result<()> {
-    use disperse_engine::analysis::{analyze_case, AnalysisOptions};
+    use disperse_engine::analysis::AnalysisOptions;
     let v = load_vehicle(&args.vehicle)?;
     let design = disperse_engine::control::design(&v)
         .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
@@ -374,8 +377,37 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
         ));
         opts.flex_filters = false;
     }
-    let a =
-        analyze_case(&v, &design, &opts).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    let df = if args.no_df {
+        None
+    } else {
+        let mix = disperse_engine::plant::mixing(&v)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+        Some(
+            disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default())
+                .map_err(|e| anyhow::anyhow!("{}: describing functions: {e}", args.vehicle))?,
+        )
+    };
+    let a = disperse_engine::analysis::analyze_case_with_df(&v, &design, &opts, df.as_ref())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    let cycle_rows: Vec<serde_json::Value> = a
+        .limit_cycles
+        .iter()
+        .map(|r| {
+            let c = r.result.cycles.iter().find(|c| c.stable_cycle).or(r.result.cycles.first());
+            json!({
+                "config": r.config.name(), "loop": r.lp.name(), "predicted": r.result.predicted,
+                "amplitude": opt(c.map(|c| c.amplitude)),
+                "amplitude_jets": opt(c.map(|c| c.amplitude * r.jet_levels_per_demand)),
+                "freq_rad_s": opt(c.map(|c| c.freq_rad_s)),
+                "stable_cycle": c.map(|c| c.stable_cycle),
+                "df_gain_margin_db": opt(r.result.df_gain_margin_db),
+                "df_phase_margin_deg": opt(r.result.df_phase_margin_deg),
+                "cycles": r.result.cycles.iter().map(|c| json!({
+                    "amplitude": c.amplitude, "freq_rad_s": c.freq_rad_s, "stable_cycle": c.stable_cycle,
+                })).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
     if args.json {
         let out = json!({
             "vehicle": v.name,
@@ -398,6 +430,7 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
                     "freq_rad_s": c.freq_rad_s, "margin": c.margin,
                 })).collect::<Vec<_>>(),
             })}).collect::<Vec<_>>(),
+            "limit_cycles": cycle_rows,
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
@@ -460,6 +493,45 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
             fmt_opt(m.flex_gm_db, 2),
             xs.join(" ")
         );
+    }
+    if !a.limit_cycles.is_empty() {
+        println!("\ndescribing-function limit cycles of the RCS loops (jet logic + PWM; '-' = none, inf = no gain or rotation creates one)");
+        println!(
+            "  {:<10} {:<11} {:>9} {:>11} {:>10} {:>10} {:>7} {:>10} {:>11}",
+            "config",
+            "loop",
+            "predicted",
+            "amplitude",
+            "amp_jets",
+            "freq",
+            "stable",
+            "df_gm_db",
+            "df_pm_deg"
+        );
+        for r in &cycle_rows {
+            let f = |k: &str, p: usize| fmt_opt(r[k].as_f64(), p);
+            let inf = |k: &str, p: usize| {
+                if r[k].is_null() && !r["predicted"].as_bool().unwrap_or(false) {
+                    "inf".to_string()
+                } else {
+                    f(k, p)
+                }
+            };
+            println!(
+                "  {:<10} {:<11} {:>9} {:>11} {:>10} {:>10} {:>7} {:>10} {:>11}",
+                r["config"].as_str().unwrap(),
+                r["loop"].as_str().unwrap(),
+                r["predicted"],
+                f("amplitude", 5),
+                f("amplitude_jets", 2),
+                f("freq_rad_s", 4),
+                r["stable_cycle"]
+                    .as_bool()
+                    .map_or("-".into(), |b| b.to_string()),
+                inf("df_gain_margin_db", 2),
+                inf("df_phase_margin_deg", 1)
+            );
+        }
     }
     Ok(())
 }

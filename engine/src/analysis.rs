@@ -15,6 +15,7 @@ use faer::{c64, Mat};
 use crate::control::{
     closed_loop, controller_ss, interconnect_parts, Config, Design, LoopId, CONFIGS,
 };
+use crate::limitcycle::RcsDescribing;
 use crate::margins::{analysis_grid, loop_margins, LoopMargins, MarginOptions};
 use crate::modes::wn_zeta;
 use crate::plant::{build_plant, DelayModel, Plant, PlantError, PlantOptions};
@@ -163,6 +164,16 @@ pub fn closed_loop_eigen(config: Config, cl: &StateSpace) -> Result<EigenSummary
     Ok(s)
 }
 
+/// Limit-cycle check of one RCS loop in one configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LimitCycleRow {
+    pub config: Config,
+    pub lp: LoopId,
+    pub result: crate::describing::LimitCycleResult,
+    /// Jet levels (multiples of one jet) per unit demand at the most-loaded group.
+    pub jet_levels_per_demand: f64,
+}
+
 /// Margins of one loop in one configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoopResult {
@@ -177,6 +188,9 @@ pub struct CaseAnalysis {
     pub eigen: Vec<EigenSummary>,
     pub loops: Vec<LoopResult>,
     pub states: usize,
+    /// Describing-function check of each RCS loop in `rcs_only` and `blended` (empty when the
+    /// analysis ran without describing-function tables).
+    pub limit_cycles: Vec<LimitCycleRow>,
     /// Number of distinct frequencies at which L(jω) was evaluated.
     pub frequency_points: usize,
 }
@@ -187,6 +201,8 @@ pub enum AnalysisError {
     Plant(#[from] PlantError),
     #[error("closed-loop eigenvalues of {0} did not converge")]
     Eigen(&'static str),
+    #[error("describing-function check: {0}")]
+    Describing(#[from] crate::describing::DescribingError),
 }
 
 /// Summary of a set of eigenvalues.
@@ -294,11 +310,21 @@ pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
     acc
 }
 
-/// The full analysis of one case.
+/// The full analysis of one case, without the describing-function check.
 pub fn analyze_case(
     v: &Vehicle,
     design: &Design,
     opts: &AnalysisOptions,
+) -> Result<CaseAnalysis, AnalysisError> {
+    analyze_case_with_df(v, design, opts, None)
+}
+
+/// The full analysis of one case; with `df`, also the limit-cycle check of the RCS loops.
+pub fn analyze_case_with_df(
+    v: &Vehicle,
+    design: &Design,
+    opts: &AnalysisOptions,
+    df: Option<&RcsDescribing>,
 ) -> Result<CaseAnalysis, AnalysisError> {
     let model = CaseModel::new(v, design, opts)?;
     let mut eigen = Vec::with_capacity(3);
@@ -363,11 +389,30 @@ pub fn analyze_case(
             });
         }
     }
+    let mut limit_cycles = Vec::new();
+    if let Some(df) = df {
+        for cfg in [Config::RcsOnly, Config::Blended] {
+            let closed = cfg.loops();
+            for &lp in closed.iter().filter(|l| l.is_rcs()) {
+                let others: Vec<LoopId> = closed.iter().copied().filter(|&c| c != lp).collect();
+                let mut f = |w: f64| loop_at_a_time(&l_at(w), lp, &others);
+                let axis = lp.index();
+                let result = crate::limitcycle::check_loop(df, axis, &mut f)?;
+                limit_cycles.push(LimitCycleRow {
+                    config: cfg,
+                    lp,
+                    result,
+                    jet_levels_per_demand: df.jet_levels_per_demand[axis],
+                });
+            }
+        }
+    }
     let frequency_points = cache.borrow().len();
     Ok(CaseAnalysis {
         eigen,
         loops,
         states: model.plant_pade.ss.nx() + model.controller.nx(),
         frequency_points,
+        limit_cycles,
     })
 }

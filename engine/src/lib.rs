@@ -17,6 +17,7 @@ pub mod analysis;
 pub mod control;
 pub mod describing;
 pub mod input;
+pub mod limitcycle;
 pub mod linalg;
 pub mod margins;
 pub mod modes;
