@@ -37,6 +37,31 @@ enum Command {
     /// Design the controller at the nominal point and analyse the closed loop: eigenvalues
     /// per configuration and loop-at-a-time margins of every loop.
     Analyze(AnalyzeArgs),
+    /// Describing functions of built-in nonlinearities and, with a plant, the limit cycles
+    /// they predict (negative feedback, 1 + G(jω)·N(a, ω) = 0).
+    Df(DfArgs),
+}
+
+#[derive(clap::Args)]
+struct DfArgs {
+    /// relay:M=, deadzone-relay:M=,d=, hysteresis-relay:M=,h=, quantizer:q=,levels=,
+    /// saturation:k=,limit=, or rcs:roll|pitch|yaw|nz (the vehicle's jet logic with PWM).
+    #[arg(long)]
+    nonlinearity: String,
+    /// Input amplitudes a0:a1:n, log-spaced.
+    #[arg(long, default_value = "0.1:10:21")]
+    amplitudes: String,
+    /// Frequencies (rad/s) at which a frequency-dependent N(a, ω) is printed, comma-separated.
+    #[arg(long, default_value = "0.1,1,10")]
+    freqs: String,
+    /// A plant as a transfer function in s, e.g. "10/(s*(s+1)*(s+10))".
+    #[arg(long)]
+    plant: Option<String>,
+    /// Vehicle for rcs:<axis>.
+    #[arg(long, default_value = "builtin:shuttle-entry")]
+    vehicle: String,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -536,6 +561,249 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
     Ok(())
 }
 
+fn flag_error(flag: &str, message: String) -> anyhow::Error {
+    BadInput(InputError {
+        file: flag.into(),
+        line: 0,
+        key: String::new(),
+        message,
+    })
+    .into()
+}
+
+fn df(args: &DfArgs) -> Result<()> {
+    use disperse_engine::describing::{self as d, StaticNonlinearity};
+    use faer::c64;
+    let (name, params) = args
+        .nonlinearity
+        .split_once(':')
+        .unwrap_or((args.nonlinearity.as_str(), ""));
+    let mut kv = std::collections::BTreeMap::new();
+    if name != "rcs" {
+        for part in params.split(',').filter(|p| !p.is_empty()) {
+            let (k, v) = part.split_once('=').ok_or_else(|| {
+                flag_error("--nonlinearity", format!("`{part}`: expected key=value"))
+            })?;
+            let x: f64 = v.parse().map_err(|_| {
+                flag_error(
+                    "--nonlinearity",
+                    format!("`{k}={v}`: `{v}` is not a number"),
+                )
+            })?;
+            kv.insert(k.to_string(), x);
+        }
+    }
+    let take = |kv: &mut std::collections::BTreeMap<String, f64>, k: &str| {
+        kv.remove(k)
+            .ok_or_else(|| flag_error("--nonlinearity", format!("{name} needs {k}=")))
+    };
+    let bad = |e: d::DescribingError| flag_error("--nonlinearity", e.to_string());
+    let mut static_nl: Option<Box<dyn StaticNonlinearity>> = None;
+    let mut table: Option<d::DfTable> = None;
+    match name {
+        "relay" => static_nl = Some(Box::new(d::Relay::new(take(&mut kv, "M")?).map_err(bad)?)),
+        "deadzone-relay" => {
+            let m = take(&mut kv, "M")?;
+            static_nl = Some(Box::new(
+                d::DeadZoneRelay::new(m, take(&mut kv, "d")?).map_err(bad)?,
+            ))
+        }
+        "hysteresis-relay" => {
+            let m = take(&mut kv, "M")?;
+            static_nl = Some(Box::new(
+                d::HysteresisRelay::new(m, take(&mut kv, "h")?).map_err(bad)?,
+            ))
+        }
+        "quantizer" => {
+            let q = take(&mut kv, "q")?;
+            let levels = take(&mut kv, "levels")?;
+            if levels < 1.0 || levels.fract() != 0.0 {
+                return Err(flag_error(
+                    "--nonlinearity",
+                    format!("levels must be a positive integer, found {levels}"),
+                ));
+            }
+            static_nl = Some(Box::new(
+                d::Quantizer::new(q, levels as usize).map_err(bad)?,
+            ))
+        }
+        "saturation" => {
+            let k = take(&mut kv, "k")?;
+            static_nl = Some(Box::new(
+                d::Saturation::new(k, take(&mut kv, "limit")?).map_err(bad)?,
+            ))
+        }
+        "rcs" => {
+            let axis = ["roll", "pitch", "yaw", "nz"]
+                .iter()
+                .position(|a| *a == params)
+                .ok_or_else(|| {
+                    flag_error(
+                        "--nonlinearity",
+                        format!("rcs:<axis> with axis roll, pitch, yaw or nz, found `{params}`"),
+                    )
+                })?;
+            let v = load_vehicle(&args.vehicle)?;
+            let mix = disperse_engine::plant::mixing(&v)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+            let t = disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default())
+                .map_err(bad)?;
+            table = Some(t.tables[axis].clone().ok_or_else(|| {
+                flag_error("--nonlinearity", "the jet logic never fires on a pure Nz demand (its gate looks at the rotational demands only): N = 0".into())
+            })?);
+        }
+        other => {
+            let known = [
+                "relay",
+                "deadzone-relay",
+                "hysteresis-relay",
+                "quantizer",
+                "saturation",
+                "rcs",
+            ];
+            let hint = disperse_engine::input::suggest(other, known)
+                .map(|s| format!(" (did you mean `{s}`?)"))
+                .unwrap_or_default();
+            return Err(flag_error(
+                "--nonlinearity",
+                format!(
+                    "unknown nonlinearity `{other}`{hint}; known: {}",
+                    known.join(", ")
+                ),
+            ));
+        }
+    }
+    if let Some(k) = kv.keys().next() {
+        return Err(flag_error(
+            "--nonlinearity",
+            format!("{name} takes no parameter `{k}`"),
+        ));
+    }
+    let parts: Vec<&str> = args.amplitudes.split(':').collect();
+    let amps = match parts.as_slice() {
+        [a0, a1, n] => {
+            let (a0, a1, n): (f64, f64, usize) = (
+                a0.parse()
+                    .map_err(|_| flag_error("--amplitudes", format!("`{a0}` is not a number")))?,
+                a1.parse()
+                    .map_err(|_| flag_error("--amplitudes", format!("`{a1}` is not a number")))?,
+                n.parse()
+                    .map_err(|_| flag_error("--amplitudes", format!("`{n}` is not a count")))?,
+            );
+            if n == 1 && a0 == a1 && a0 > 0.0 && a0.is_finite() {
+                vec![a0]
+            } else {
+                d::log_spaced(a0, a1, n).map_err(|e| flag_error("--amplitudes", e.to_string()))?
+            }
+        }
+        _ => {
+            return Err(flag_error(
+                "--amplitudes",
+                format!("expected a0:a1:n, found `{}`", args.amplitudes),
+            ))
+        }
+    };
+    let freqs: Vec<f64> = args
+        .freqs
+        .split(',')
+        .map(|f| {
+            f.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|x| *x > 0.0 && x.is_finite())
+                .ok_or_else(|| flag_error("--freqs", format!("`{f}` is not a positive frequency")))
+        })
+        .collect::<Result<_>>()?;
+    let n_of = |a: f64, w: f64| -> c64 {
+        match (&static_nl, &table) {
+            (Some(nl), _) => d::describing_function(nl.as_ref(), a),
+            (None, Some(t)) => t.interpolate(a, w),
+            _ => unreachable!("one of them is set"),
+        }
+    };
+    let mut rows = Vec::new();
+    for &a in &amps {
+        if static_nl.is_some() {
+            let n = n_of(a, 1.0);
+            rows.push(json!({"a": a, "n_re": n.re, "n_im": n.im}));
+        } else {
+            for &w in &freqs {
+                let n = n_of(a, w);
+                rows.push(json!({"a": a, "w_rad_s": w, "n_re": n.re, "n_im": n.im}));
+            }
+        }
+    }
+    let mut cycles_json = serde_json::Value::Null;
+    if let Some(text) = &args.plant {
+        let g = disperse_engine::tf::TransferFunction::parse(text)
+            .map_err(|e| flag_error("--plant", e.to_string()))?;
+        let (wlo, whi) = match &table {
+            Some(t) => (t.freqs[0], t.freqs[t.freqs.len() - 1]),
+            None => (1e-3, 1e3),
+        };
+        let opts = d::LimitCycleOptions::new((amps[0], amps[amps.len() - 1]), (wlo, whi));
+        let r = d::find_limit_cycles(|w| g.eval(w), |a, w| n_of(a, w), &opts)
+            .map_err(|e| anyhow::anyhow!("limit-cycle search: {e}"))?;
+        cycles_json = json!({
+            "predicted": r.predicted,
+            "cycles": r.cycles.iter().map(|c| json!({"amplitude": c.amplitude, "freq_rad_s": c.freq_rad_s, "stable_cycle": c.stable_cycle})).collect::<Vec<_>>(),
+            "df_gain_margin_db": opt(r.df_gain_margin_db),
+            "df_phase_margin_deg": opt(r.df_phase_margin_deg),
+        });
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &json!({"nonlinearity": args.nonlinearity, "df": rows, "limit_cycles": cycles_json})
+            )?
+        );
+        return Ok(());
+    }
+    println!("describing function of {}", args.nonlinearity);
+    for r in &rows {
+        match r.get("w_rad_s") {
+            Some(w) => println!(
+                "  a {:>12.6}  w {:>8.4}  N {:>12.6} {:+.6}j",
+                r["a"].as_f64().unwrap(),
+                w.as_f64().unwrap(),
+                r["n_re"].as_f64().unwrap(),
+                r["n_im"].as_f64().unwrap()
+            ),
+            None => println!(
+                "  a {:>12.6}  N {:>12.6} {:+.6}j",
+                r["a"].as_f64().unwrap(),
+                r["n_re"].as_f64().unwrap(),
+                r["n_im"].as_f64().unwrap()
+            ),
+        }
+    }
+    if !cycles_json.is_null() {
+        println!("limit cycles with {}:", args.plant.as_deref().unwrap_or(""));
+        let cycles = cycles_json["cycles"].as_array().unwrap();
+        if cycles.is_empty() {
+            println!(
+                "  none; distance of the loci: gain {} dB, phase {} deg",
+                fmt_opt(cycles_json["df_gain_margin_db"].as_f64(), 3),
+                fmt_opt(cycles_json["df_phase_margin_deg"].as_f64(), 2)
+            );
+        }
+        for c in cycles {
+            println!(
+                "  amplitude {:.6}  freq {:.6} rad/s  {}",
+                c["amplitude"].as_f64().unwrap(),
+                c["freq_rad_s"].as_f64().unwrap(),
+                if c["stable_cycle"].as_bool().unwrap() {
+                    "stable (sustained oscillation)"
+                } else {
+                    "unstable"
+                }
+            );
+        }
+    }
+    Ok(())
+}
+
 fn mat_rows(m: &faer::Mat<f64>) -> serde_json::Value {
     (0..m.nrows())
         .map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect::<Vec<_>>())
@@ -559,6 +827,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Export(args) => export(&args),
         Command::Analyze(args) => analyze(&args),
+        Command::Df(args) => df(&args),
     }
 }
 

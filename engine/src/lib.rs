@@ -24,4 +24,5 @@ pub mod modes;
 pub mod plant;
 pub mod riccati;
 pub mod ss;
+pub mod tf;
 pub mod vehicle;
