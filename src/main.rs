@@ -78,6 +78,9 @@ struct AnalyzeArgs {
     /// Print machine-readable JSON.
     #[arg(long)]
     json: bool,
+    /// Write Bode, Nichols and Nyquist SVGs of every loop and configuration into this directory.
+    #[arg(long)]
+    plots: Option<PathBuf>,
     /// Skip the describing-function limit-cycle check of the RCS loops.
     #[arg(long)]
     no_df: bool,
@@ -389,6 +392,7 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
     let mut opts = AnalysisOptions {
         per_decade: args.per_decade,
+        keep_responses: args.plots.is_some(),
         ..AnalysisOptions::default()
     };
     opts.margin_delays = match args.delays {
@@ -414,6 +418,9 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
     };
     let a = disperse_engine::analysis::analyze_case_with_df(&v, &design, &opts, df.as_ref())
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    if let Some(dir) = &args.plots {
+        write_plots(dir, &a, df.as_ref())?;
+    }
     let cycle_rows: Vec<serde_json::Value> = a
         .limit_cycles
         .iter()
@@ -558,6 +565,87 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// Bode, Nichols and Nyquist SVGs per loop and configuration, with the margins marked and,
+/// on the RCS loops, the −1/N(a, ω) locus of the jet logic at the loop's crossover frequency.
+fn write_plots(
+    dir: &std::path::Path,
+    a: &disperse_engine::analysis::CaseAnalysis,
+    df: Option<&disperse_engine::limitcycle::RcsDescribing>,
+) -> Result<()> {
+    use disperse_reports::plots::{bode_svg, nichols_svg, nyquist_svg, LoopPlotData, Marker};
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut n = 0;
+    for l in &a.loops {
+        let Some((w, resp)) = &l.response else {
+            continue;
+        };
+        let m = &l.margins;
+        let mut markers = Vec::new();
+        if let (Some(pm), Some(wc)) = (m.pm_deg, m.pm_freq_rad_s) {
+            markers.push(Marker {
+                freq_rad_s: wc,
+                label: format!("PM {pm:.1}° @ {wc:.3} rad/s"),
+            });
+        }
+        if let (Some(gm), Some(wp)) = (m.gm_high_db, m.gm_high_freq_rad_s) {
+            markers.push(Marker {
+                freq_rad_s: wp,
+                label: format!("GM {gm:.1} dB @ {wp:.3} rad/s"),
+            });
+        }
+        if let (Some(gm), Some(wp)) = (m.gm_low_db, m.gm_low_freq_rad_s) {
+            markers.push(Marker {
+                freq_rad_s: wp,
+                label: format!("GM {gm:.1} dB @ {wp:.3} rad/s"),
+            });
+        }
+        let mut extra = Vec::new();
+        if let (Some(df), true) = (df, l.lp.is_rcs()) {
+            if let Some(t) = &df.tables[l.lp.index()] {
+                let wl = m
+                    .pm_freq_rad_s
+                    .unwrap_or(1.0)
+                    .clamp(t.freqs[0], t.freqs[t.freqs.len() - 1]);
+                let locus: Vec<(f64, f64)> = t
+                    .amplitudes
+                    .iter()
+                    .map(|&amp| -faer::c64::new(1.0, 0.0) / t.interpolate(amp, wl))
+                    .filter(|z| z.re.is_finite() && z.im.is_finite())
+                    .map(|z| (z.re, z.im))
+                    .collect();
+                extra.push((format!("-1/N(a, {wl:.3} rad/s), jet logic + PWM"), locus));
+            }
+        }
+        let extra_ref: Vec<(&str, Vec<(f64, f64)>)> =
+            extra.iter().map(|(s, v)| (s.as_str(), v.clone())).collect();
+        let pts: Vec<(f64, f64)> = resp.iter().map(|z| (z.re, z.im)).collect();
+        let title = format!(
+            "{} loop, {} (others of the configuration closed)",
+            l.lp.name(),
+            l.config.name()
+        );
+        let data = LoopPlotData {
+            title: &title,
+            freq_rad_s: w,
+            response: &pts,
+            markers: &markers,
+            extra: &extra_ref,
+        };
+        for (kind, svg) in [
+            ("bode", bode_svg(&data)),
+            ("nichols", nichols_svg(&data)),
+            ("nyquist", nyquist_svg(&data)),
+        ] {
+            let path = dir.join(format!("{}-{}-{kind}.svg", l.config.name(), l.lp.name()));
+            std::fs::write(&path, svg)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            n += 1;
+        }
+    }
+    eprintln!("wrote {n} plots to {}", dir.display());
     Ok(())
 }
 

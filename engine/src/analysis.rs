@@ -34,6 +34,8 @@ pub struct AnalysisOptions {
     pub flex_filters: bool,
     /// Plant options (flex, actuators, sensors, …); `None` uses the vehicle file's.
     pub plant: Option<PlantOptions>,
+    /// Keep each loop's response on the analysis grid (for plots).
+    pub keep_responses: bool,
 }
 
 impl Default for AnalysisOptions {
@@ -45,6 +47,7 @@ impl Default for AnalysisOptions {
             margin_delays: DelayModel::Exact,
             flex_filters: true,
             plant: None,
+            keep_responses: false,
         }
     }
 }
@@ -180,6 +183,8 @@ pub struct LoopResult {
     pub config: Config,
     pub lp: LoopId,
     pub margins: LoopMargins,
+    /// (ω, L(jω)) on the analysis grid, when [`AnalysisOptions::keep_responses`] is set.
+    pub response: Option<(Vec<f64>, Vec<c64>)>,
 }
 
 /// Everything computed for one case.
@@ -382,10 +387,14 @@ pub fn analyze_case_with_df(
             let others: Vec<LoopId> = closed.iter().copied().filter(|&c| c != lp).collect();
             let mut f = |w: f64| loop_at_a_time(&l_at(w), lp, &others);
             let margins = loop_margins(&mut f, &grid, &mopts);
+            let response = opts
+                .keep_responses
+                .then(|| (grid.clone(), grid.iter().map(|&w| f(w)).collect()));
             loops.push(LoopResult {
                 config: cfg,
                 lp,
                 margins,
+                response,
             });
         }
     }

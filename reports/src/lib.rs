@@ -2,3 +2,4 @@
 //! the Parquet results schema, writer, reader, gates and HTML reports as they land.
 
 pub mod export;
+pub mod plots;
