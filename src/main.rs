@@ -445,6 +445,7 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
             "vehicle": v.name,
             "model": if args.rigid { "rigid" } else { "full" },
             "states": a.states,
+            "frequency_points": a.frequency_points,
             "eigen": a.eigen.iter().map(|e| json!({
                 "config": e.config.name(), "stable": e.stable, "max_real": e.max_real,
                 "min_zeta": e.min_zeta, "min_zeta_wn_rad_s": e.min_zeta_wn_rad_s,
