@@ -315,6 +315,27 @@ pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
     acc
 }
 
+/// Lightly damped poles closer than a tenth of their half-power bandwidth (ζω) share one
+/// cluster of grid points: the same flex mode appears, barely moved, in the open loop and in
+/// every configuration's closed loop.
+fn merge_resonances(mut poles: Vec<c64>) -> Vec<c64> {
+    poles.retain(|p| p.im > 0.0 && p.re.is_finite() && p.im.is_finite());
+    poles.sort_by(|a, b| a.norm().total_cmp(&b.norm()));
+    let mut out: Vec<c64> = Vec::with_capacity(poles.len());
+    for p in poles {
+        let (wn, zeta) = wn_zeta(p);
+        if let Some(q) = out.last() {
+            let (wq, zq) = wn_zeta(*q);
+            let tol = 0.1 * zeta.abs().min(zq.abs()).max(1e-4) * wn;
+            if (wn - wq).abs() < tol && (zeta - zq).abs() < 0.2 * zeta.abs().max(zq.abs()) {
+                continue;
+            }
+        }
+        out.push(p);
+    }
+    out
+}
+
 /// The full analysis of one case, without the describing-function check.
 pub fn analyze_case(
     v: &Vehicle,

@@ -320,14 +320,14 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     // --- air-relative angles and deflections ---------------------------------------------
     let gd = v.gust.direction();
     let mut alpha_air = z();
-    alpha_air.x[idx::ALPHA] = 1.0;
-    alpha_air.u[u_gust] = -(t.cos_a * gd[2] - t.sin_a * gd[0]) / t.v0;
+    alpha_air.set_x(idx::ALPHA, 1.0);
+    alpha_air.set_u(u_gust, -(t.cos_a * gd[2] - t.sin_a * gd[0]) / t.v0);
     let mut beta_air = z();
-    beta_air.x[idx::BETA] = 1.0;
-    beta_air.u[u_gust] = -gd[1] / t.v0;
+    beta_air.set_x(idx::BETA, 1.0);
+    beta_air.set_u(u_gust, -gd[1] / t.v0);
     let mut v_air = z();
-    v_air.x[idx::V] = 1.0;
-    v_air.u[u_gust] = -(t.cos_a * gd[0] + t.sin_a * gd[2]);
+    v_air.set_x(idx::V, 1.0);
+    v_air.set_u(u_gust, -(t.cos_a * gd[0] + t.sin_a * gd[2]));
 
     // Deflection δ_k and its acceleration δ̈_k as rows (δ̈ only exists with actuator dynamics).
     let mut delta = Vec::with_capacity(ns);
@@ -336,9 +336,9 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     for (k, s) in v.surfaces.iter().enumerate() {
         let mut d = z();
         if opts.actuators {
-            d.x[act0 + 4 * k] = 1.0;
+            d.set_x(act0 + 4 * k, 1.0);
         } else {
-            d.u[u_cmd(k)] = 1.0;
+            d.set_u(u_cmd(k), 1.0);
         }
         let qsc = v.flight.qbar_psf * s.area_ft2 * s.chord_ft;
         let mut h = z();
@@ -368,14 +368,14 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     aero_force[0].axpy(-qs * ae.ca_alpha, &alpha_air);
     aero_force[2].axpy(qs * ae.cz_alpha, &alpha_air);
     aero_force[1].axpy(qs * ae.cy_beta, &beta_air);
-    aero_force[1].x[idx::P] += qs * ae.cy_p * b2v;
-    aero_force[1].x[idx::R] += qs * ae.cy_r * b2v;
-    aero_force[2].x[idx::Q] += qs * ae.cz_q * c2v;
+    aero_force[1].add_x(idx::P, qs * ae.cy_p * b2v);
+    aero_force[1].add_x(idx::R, qs * ae.cy_r * b2v);
+    aero_force[2].add_x(idx::Q, qs * ae.cz_q * c2v);
     // δq̄ = q̄ (2 δV_air / V₀ + (ρ_h/ρ) δh) scales the trim forces.
     let trim_force = [-ae.ca0, ae.cy0, ae.cz0];
     let mut dq_over_q = z();
     dq_over_q.axpy(2.0 / t.v0, &v_air);
-    dq_over_q.x[idx::H] += t.rho_h_over_rho;
+    dq_over_q.add_x(idx::H, t.rho_h_over_rho);
     for i in 0..3 {
         aero_force[i].axpy(qs * trim_force[i], &dq_over_q);
     }
@@ -390,13 +390,13 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
         moment[2].axpy(qs * t.b * s.cn_delta, &delta[k]);
     }
     moment[0].axpy(qs * t.b * ae.cl_beta, &beta_air);
-    moment[0].x[idx::P] += qs * t.b * ae.cl_p * b2v;
-    moment[0].x[idx::R] += qs * t.b * ae.cl_r * b2v;
+    moment[0].add_x(idx::P, qs * t.b * ae.cl_p * b2v);
+    moment[0].add_x(idx::R, qs * t.b * ae.cl_r * b2v);
     moment[1].axpy(qs * t.c * ae.cm_alpha, &alpha_air);
-    moment[1].x[idx::Q] += qs * t.c * ae.cm_q * c2v;
+    moment[1].add_x(idx::Q, qs * t.c * ae.cm_q * c2v);
     moment[2].axpy(qs * t.b * ae.cn_beta, &beta_air);
-    moment[2].x[idx::P] += qs * t.b * ae.cn_p * b2v;
-    moment[2].x[idx::R] += qs * t.b * ae.cn_r * b2v;
+    moment[2].add_x(idx::P, qs * t.b * ae.cn_p * b2v);
+    moment[2].add_x(idx::R, qs * t.b * ae.cn_r * b2v);
     // Aero forces act at the moment reference centre: M_cg += d × F.
     add_cross(&mut moment, t.mrc_arm, &aero_force);
     for i in 0..3 {
@@ -408,8 +408,8 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
         let f = crate::linalg::scale(j.max_thrust_lb(), j.direction());
         let mm = cross(sub(j.location_ft, t.cg), f);
         for i in 0..3 {
-            force[i].u[u_thr(k)] += f[i];
-            moment[i].u[u_thr(k)] += mm[i];
+            force[i].add_u(u_thr(k), f[i]);
+            moment[i].add_u(u_thr(k), mm[i]);
         }
         jet_force.push(f);
     }
@@ -442,15 +442,15 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     udot.axpy(1.0 / t.mass, &force[0]);
     vdot.axpy(1.0 / t.mass, &force[1]);
     wdot.axpy(1.0 / t.mass, &force[2]);
-    udot.x[idx::THETA] += -t.g * ct;
-    udot.x[idx::H] += -st * dg_dh;
-    udot.x[idx::Q] += -w0;
-    vdot.x[idx::PHI] += t.g * ct;
-    vdot.x[idx::R] += -u0;
-    vdot.x[idx::P] += w0;
-    wdot.x[idx::THETA] += -t.g * st;
-    wdot.x[idx::H] += ct * dg_dh;
-    wdot.x[idx::Q] += u0;
+    udot.add_x(idx::THETA, -t.g * ct);
+    udot.add_x(idx::H, -st * dg_dh);
+    udot.add_x(idx::Q, -w0);
+    vdot.add_x(idx::PHI, t.g * ct);
+    vdot.add_x(idx::R, -u0);
+    vdot.add_x(idx::P, w0);
+    wdot.add_x(idx::THETA, -t.g * st);
+    wdot.add_x(idx::H, ct * dg_dh);
+    wdot.add_x(idx::Q, u0);
     let mut vdot_row = z();
     vdot_row.axpy(t.cos_a, &udot);
     vdot_row.axpy(t.sin_a, &wdot);
@@ -500,8 +500,8 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
         let (ie, ied) = (flex0 + i, flex0 + nm + i);
         a[(ie, ied)] = 1.0;
         let mut r = z();
-        r.x[ie] = -w * w;
-        r.x[ied] = -2.0 * mode.damping * w;
+        r.set_x(ie, -w * w);
+        r.set_x(ied, -2.0 * mode.damping * w);
         let inv_m = 1.0 / mode.generalised_mass_slug;
         // Generalised force of each surface: its aero force at the hinge (∝ δ) and, with
         // tail-wags-dog, the reaction force and torque (∝ δ̈), projected on the mode shape.
@@ -526,8 +526,11 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
         }
         for (k, _) in v.thrusters.iter().enumerate() {
             let sh = mode.shape[jet_node[k]];
-            r.u[u_thr(k)] += inv_m
-                * (sh[0] * jet_force[k][0] + sh[1] * jet_force[k][1] + sh[2] * jet_force[k][2]);
+            r.add_u(
+                u_thr(k),
+                inv_m
+                    * (sh[0] * jet_force[k][0] + sh[1] * jet_force[k][1] + sh[2] * jet_force[k][2]),
+            );
         }
         r.write(&mut a, &mut bm, ied);
         eta_ddot.push(r);
@@ -538,9 +541,9 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     let acc_node = node(&sens.accelerometer.node);
     let mut gyro = [z(), z(), z()];
     for ax in 0..3 {
-        gyro[ax].x[idx::P + ax] = 1.0;
+        gyro[ax].set_x(idx::P + ax, 1.0);
         for (i, mode) in v.flex.modes.iter().take(nm).enumerate() {
-            gyro[ax].x[flex0 + nm + i] += mode.shape[gyro_node][3 + ax];
+            gyro[ax].add_x(flex0 + nm + i, mode.shape[gyro_node][3 + ax]);
         }
     }
     if opts.rate_axes == RateAxes::Stability {
@@ -554,7 +557,7 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     }
     if opts.turn_coordination {
         // Regulate the yaw rate about its coordinated-turn value g·cosγ·φ/V.
-        gyro[2].x[idx::PHI] -= t.g * cg / t.v0;
+        gyro[2].add_x(idx::PHI, -(t.g * cg / t.v0));
     }
     let r_acc = sub(sens.accelerometer.location_ft, t.cg);
     let mut accel = [z(), z(), z()];
@@ -571,7 +574,7 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     }
     let state_row = |i: usize| {
         let mut r = z();
-        r.x[i] = 1.0;
+        r.set_x(i, 1.0);
         r
     };
     let raw: Vec<Row> = vec![
@@ -598,7 +601,7 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
         if *w > 0.0 {
             let mut f = z();
             f.axpy(*w, &y);
-            f.x[si] -= w;
+            f.add_x(si, -(w));
             f.write(&mut a, &mut bm, si);
             y = state_row(si);
             si += 1;
@@ -612,14 +615,14 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
             for r in 0..order {
                 let mut row = z();
                 for c in 0..order {
-                    row.x[si + c] = pa[(r, c)];
+                    row.set_x(si + c, pa[(r, c)]);
                 }
                 row.axpy(pb[r], &y);
                 row.write(&mut a, &mut bm, si + r);
             }
             let mut out = z();
             for c in 0..order {
-                out.x[si + c] = pc[c];
+                out.set_x(si + c, pc[c]);
             }
             out.axpy(pd, &y);
             y = out;
@@ -638,11 +641,11 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
         out_delay.push(0.0);
     }
     let mut p_stab = z();
-    p_stab.x[idx::P] = t.cos_a;
-    p_stab.x[idx::R] = t.sin_a;
+    p_stab.set_x(idx::P, t.cos_a);
+    p_stab.set_x(idx::R, t.sin_a);
     let mut r_stab = z();
-    r_stab.x[idx::P] = -t.sin_a;
-    r_stab.x[idx::R] = t.cos_a;
+    r_stab.set_x(idx::P, -t.sin_a);
+    r_stab.set_x(idx::R, t.cos_a);
     for (name, r) in [
         ("p_stab", p_stab),
         ("r_stab", r_stab),
@@ -729,20 +732,29 @@ pub fn actuator_rows(
     let ks = act.kt_lb_ft * act.mount_stiffness_lb_ft / (act.kt_lb_ft + act.mount_stiffness_lb_ft);
     let (d, dd, x, pf) = (s0, s0 + 1, s0 + 2, s0 + 3);
     let mut ram = Row::zeros(n, m);
-    ram.x[x] = ks;
-    ram.x[d] = -ks * act.arm_ft;
+    ram.set_x(x, ks);
+    ram.set_x(d, -ks * act.arm_ft);
     let mut r_d = Row::zeros(n, m);
-    r_d.x[dd] = 1.0;
+    r_d.set_x(dd, 1.0);
     let mut r_dd = Row::zeros(n, m);
     r_dd.axpy(act.arm_ft / act.load_inertia_slug_ft2, &ram);
-    r_dd.x[dd] -= act.bearing_damping_ftlb_s / act.load_inertia_slug_ft2;
-    r_dd.x[d] -= act.bearing_spring_ftlb_rad / act.load_inertia_slug_ft2;
+    r_dd.add_x(
+        dd,
+        -(act.bearing_damping_ftlb_s / act.load_inertia_slug_ft2),
+    );
+    r_dd.add_x(
+        d,
+        -(act.bearing_spring_ftlb_rad / act.load_inertia_slug_ft2),
+    );
     r_dd.axpy(1.0 / act.load_inertia_slug_ft2, hinge);
     let mut hp = ram.clone();
-    hp.x[pf] -= 1.0;
+    hp.add_x(pf, -(1.0));
     let mut r_x = Row::zeros(n, m);
-    r_x.u[u_cmd] += act.kact_ft_s_ftlb * act.kav_ftlb_rad;
-    r_x.x[x] -= act.kact_ft_s_ftlb * act.kav_ftlb_rad * act.feedback_gain_rad_ft;
+    r_x.add_u(u_cmd, act.kact_ft_s_ftlb * act.kav_ftlb_rad);
+    r_x.add_x(
+        x,
+        -(act.kact_ft_s_ftlb * act.kav_ftlb_rad * act.feedback_gain_rad_ft),
+    );
     r_x.axpy(-act.kact_ft_s_ftlb * act.dpf_gain_ftlb_lb, &hp);
     let mut r_pf = Row::zeros(n, m);
     r_pf.axpy(1.0 / act.dpf_time_constant_s, &hp);
