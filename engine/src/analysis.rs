@@ -9,12 +9,12 @@
 use std::cell::RefCell;
 use std::collections::HashMap;
 
-use faer::linalg::solvers::DenseSolveCore;
 use faer::{c64, Mat};
 
 use crate::control::{
     closed_loop, controller_ss, interconnect_parts, Config, Design, LoopId, CONFIGS,
 };
+use crate::fastresp::BlockResponse;
 use crate::limitcycle::RcsDescribing;
 use crate::margins::{analysis_grid, loop_margins, LoopMargins, MarginOptions};
 use crate::modes::wn_zeta;
@@ -241,8 +241,10 @@ pub struct CaseModel {
     pub plant_pade: Plant,
     pub plant_margin: Plant,
     pub controller: StateSpace,
-    rows: Vec<usize>,
-    mix: Mat<f64>,
+    /// P_m(jω)·M (measured outputs × 7 demands) and K(jω), each by block forward
+    /// substitution over the systems' strongly connected blocks (see `fastresp`).
+    plant_resp: BlockResponse,
+    ctrl_resp: BlockResponse,
 }
 
 impl CaseModel {
@@ -265,52 +267,88 @@ impl CaseModel {
         };
         let controller = controller_ss(design, opts.flex_filters);
         let (rows, mix) = interconnect_parts(&plant_margin, &controller);
+        let p = &plant_margin.ss;
+        let bm = &p.b * &mix;
+        let cm = Mat::from_fn(rows.len(), p.nx(), |i, j| p.c[(rows[i], j)]);
+        let dm = Mat::from_fn(rows.len(), p.nu(), |i, j| p.d[(rows[i], j)]) * &mix;
+        let delays: Vec<f64> = rows.iter().map(|&i| p.output_delay_s[i]).collect();
+        let plant_resp =
+            BlockResponse::new(p.a.as_ref(), bm.as_ref(), cm.as_ref(), dm.as_ref(), &delays);
+        let c = &controller;
+        let ctrl_resp = BlockResponse::new(
+            c.a.as_ref(),
+            c.b.as_ref(),
+            c.c.as_ref(),
+            c.d.as_ref(),
+            &c.output_delay_s,
+        );
         Ok(CaseModel {
             plant_pade,
             plant_margin,
             controller,
-            rows,
-            mix,
+            plant_resp,
+            ctrl_resp,
         })
     }
 
-    /// L(jω) with every loop open (7×7).
+    /// L(jω) with every loop open (7×7): −K(jω)·P_m(jω)·M.
     pub fn loop_transfer(&self, w: f64) -> Mat<c64> {
-        crate::control::loop_transfer(
-            &self.plant_margin,
-            &self.controller,
-            &self.rows,
-            &self.mix,
-            w,
-        )
+        let pm = self.plant_resp.eval(w);
+        let k = self.ctrl_resp.eval(w);
+        let l = &k * &pm;
+        Mat::from_fn(7, 7, |i, j| -l[(i, j)])
     }
 }
 
 /// Loop-at-a-time response of `lp` with `closed` (not containing `lp`) closed, from L(jω).
 pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
     let i = lp.index();
-    let s: Vec<usize> = closed
-        .iter()
-        .map(|c| c.index())
-        .filter(|&c| c != i)
-        .collect();
-    if s.is_empty() {
+    let mut s = [0usize; 7];
+    let mut k = 0;
+    for c in closed.iter().map(|c| c.index()).filter(|&c| c != i) {
+        s[k] = c;
+        k += 1;
+    }
+    if k == 0 {
         return l[(i, i)];
     }
-    let k = s.len();
-    let m = Mat::<c64>::from_fn(k, k, |a, b| {
-        l[(s[a], s[b])]
-            + if a == b {
-                c64::new(1.0, 0.0)
-            } else {
-                c64::new(0.0, 0.0)
+    // Solve (I + L_SS) x = L_Si by Gaussian elimination with partial pivoting on the stack
+    // (k ≤ 6): this runs for every loop at every frequency.
+    let one = c64::new(1.0, 0.0);
+    let mut m = [[c64::new(0.0, 0.0); 8]; 7];
+    for a in 0..k {
+        for b in 0..k {
+            m[a][b] = l[(s[a], s[b])] + if a == b { one } else { c64::new(0.0, 0.0) };
+        }
+        m[a][k] = l[(s[a], i)];
+    }
+    for col in 0..k {
+        let piv = (col..k)
+            .max_by(|&x, &y| m[x][col].norm().total_cmp(&m[y][col].norm()))
+            .unwrap_or(col);
+        m.swap(col, piv);
+        let p = m[col][col];
+        for row in col + 1..k {
+            let f = m[row][col] / p;
+            if f != c64::new(0.0, 0.0) {
+                for c in col..=k {
+                    let v = m[col][c];
+                    m[row][c] -= f * v;
+                }
             }
-    });
-    let col = Mat::<c64>::from_fn(k, 1, |a, _| l[(s[a], i)]);
-    let x = m.partial_piv_lu().inverse() * &col;
+        }
+    }
+    let mut x = [c64::new(0.0, 0.0); 7];
+    for row in (0..k).rev() {
+        let mut acc = m[row][k];
+        for c in row + 1..k {
+            acc -= m[row][c] * x[c];
+        }
+        x[row] = acc / m[row][row];
+    }
     let mut acc = l[(i, i)];
     for a in 0..k {
-        acc -= l[(i, s[a])] * x[(a, 0)];
+        acc -= l[(i, s[a])] * x[a];
     }
     acc
 }
@@ -378,7 +416,7 @@ pub fn analyze_case_with_df(
         opts.w_min_rad_s,
         opts.w_max_rad_s,
         opts.per_decade,
-        &resonances,
+        &merge_resonances(resonances),
     );
     let flex_lo = v
         .flex
@@ -391,13 +429,13 @@ pub fn analyze_case_with_df(
             .map(|lo| (lo, opts.w_max_rad_s)),
         ..MarginOptions::default()
     };
-    let cache: RefCell<HashMap<u64, Mat<c64>>> =
+    let cache: RefCell<HashMap<u64, std::rc::Rc<Mat<c64>>>> =
         RefCell::new(HashMap::with_capacity(grid.len() * 2));
-    let l_at = |w: f64| -> Mat<c64> {
+    let l_at = |w: f64| -> std::rc::Rc<Mat<c64>> {
         if let Some(l) = cache.borrow().get(&w.to_bits()) {
             return l.clone();
         }
-        let l = model.loop_transfer(w);
+        let l = std::rc::Rc::new(model.loop_transfer(w));
         cache.borrow_mut().insert(w.to_bits(), l.clone());
         l
     };

@@ -1256,7 +1256,7 @@ mod tests {
         })
     }
 
-    /// The plain dense LU (what `StateSpace::freq_response_rows` does), for timing.
+    /// The plain dense LU (what `StateSpace::freq_response_rows` does), for comparison.
     fn plain_lu(
         a: &Mat<f64>,
         b: &Mat<f64>,
@@ -1958,76 +1958,5 @@ mod tests {
         assert_eq!(sizes, expect);
         let (worst, plain) = check(&sys, &[0.01; 8], &frequencies(&sys.resonances), 1e-10);
         eprintln!("n=136 plant: worst relative error {worst:.2e} (plain LU {plain:.2e})");
-    }
-
-    /// Timing (run with `--release -- --ignored --nocapture`).
-    #[test]
-    #[ignore]
-    fn timing_n136() {
-        let mut rng = Rng(136);
-        let sys = plant136(&mut rng);
-        let delays = [0.01; 8];
-        let t0 = std::time::Instant::now();
-        let br = BlockResponse::new(
-            sys.a.as_ref(),
-            sys.b.as_ref(),
-            sys.c.as_ref(),
-            sys.d.as_ref(),
-            &delays,
-        );
-        let setup = t0.elapsed();
-        let ws: Vec<f64> = (0..1000)
-            .map(|i| 10f64.powf(-2.0 + 5.0 * i as f64 / 999.0))
-            .collect();
-        let mut scratch = br.scratch();
-        let mut out = Mat::zeros(8, 7);
-        let mut sink = 0.0;
-        // Best of several sweeps (the machine is shared; the minimum filters preemption).
-        let mut fast = f64::INFINITY;
-        for _ in 0..30 {
-            let t0 = std::time::Instant::now();
-            for &w in &ws {
-                br.eval_into(w, &mut out, &mut scratch);
-                sink += out[(0, 0)].re;
-            }
-            fast = fast.min(t0.elapsed().as_secs_f64() / ws.len() as f64);
-        }
-        let mut baseline = f64::INFINITY;
-        for _ in 0..30 {
-            let t0 = std::time::Instant::now();
-            for &w in &ws {
-                br.eval_with(w, &mut out, &mut scratch, false);
-                sink += out[(0, 0)].re;
-            }
-            baseline = baseline.min(t0.elapsed().as_secs_f64() / ws.len() as f64);
-        }
-        let mut dense = f64::INFINITY;
-        for _ in 0..3 {
-            let t0 = std::time::Instant::now();
-            for &w in ws.iter().step_by(20) {
-                let r = plain_lu(&sys.a, &sys.b, &sys.c, &sys.d, &delays, w);
-                sink += r[(0, 0)].re;
-            }
-            dense = dense.min(t0.elapsed().as_secs_f64() / ws.iter().step_by(20).count() as f64);
-        }
-        eprintln!(
-            "coupling entries {}, collected-row entries {}, explicit transforms {:?}",
-            br.cpl.val.len(),
-            br.out.val.len(),
-            br.blocks
-                .iter()
-                .filter(|b| b.k > 2)
-                .map(|b| (b.k, b.in_explicit, b.x.is_some()))
-                .collect::<Vec<_>>()
-        );
-        eprintln!(
-            "n=136: setup {:.3} ms, BlockResponse {:.2} µs/frequency ({:.2} without the AVX2 \
-             path), dense LU {:.1} µs/frequency ({:.0}×) [{sink:.1}]",
-            setup.as_secs_f64() * 1e3,
-            fast * 1e6,
-            baseline * 1e6,
-            dense * 1e6,
-            dense / fast
-        );
     }
 }

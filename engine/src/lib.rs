@@ -16,6 +16,7 @@
 pub mod analysis;
 pub mod control;
 pub mod describing;
+pub mod fastresp;
 pub mod input;
 pub mod limitcycle;
 pub mod linalg;

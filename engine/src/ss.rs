@@ -168,11 +168,11 @@ mod tests {
             };
             for &w in &[0.1, 1.0, 5.0] {
                 let g = ss.freq_response(w)[(0, 0)];
-                // All-pass to rounding; phase error of order (ωτ)^(2n+1).
+                // All-pass to rounding; phase error of order (ωτ)^(2n+1), plus rounding.
                 assert!((g.norm() - 1.0).abs() < 1e-12, "n={n} |G|={}", g.norm());
                 let err = (g - c64::new((w * tau).cos(), -(w * tau).sin())).norm();
                 assert!(
-                    err < 2.0 * (w * tau).powi(2 * n as i32 + 1),
+                    err < 2.0 * (w * tau).powi(2 * n as i32 + 1) + 1e-14,
                     "n={n} w={w} err={err}"
                 );
             }
