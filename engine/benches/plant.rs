@@ -2,14 +2,15 @@
 //! single-threaded: the full flex model (50 modes, actuators, sensors) and the rigid body.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use disperse_engine::plant::{build_plant, PlantOptions};
+use disperse_engine::plant::{PlantBuilder, PlantOptions};
 use disperse_engine::vehicle::{builtin, RateAxes};
 use std::hint::black_box;
 
 fn rebuild(c: &mut Criterion) {
     let (_, nominal) = builtin("shuttle-entry").unwrap();
-    let full = PlantOptions::from_vehicle(&nominal);
-    let rigid = PlantOptions::rigid(RateAxes::Body, false);
+    // A sweep builds one structure many times: names are shared (PlantBuilder).
+    let mut full = PlantBuilder::new(PlantOptions::from_vehicle(&nominal));
+    let mut rigid = PlantBuilder::new(PlantOptions::rigid(RateAxes::Body, false));
     let mut v = nominal.clone();
     let mut k = 0u32;
     let mut g = c.benchmark_group("plant_rebuild");
@@ -18,14 +19,14 @@ fn rebuild(c: &mut Criterion) {
             k = k.wrapping_add(1);
             v.aero.cm_alpha = nominal.aero.cm_alpha * (1.0 + 1e-3 * f64::from(k % 7));
             v.flex.frequency_scale = 1.0 + 1e-3 * f64::from(k % 5);
-            black_box(build_plant(black_box(&v), &full).unwrap())
+            black_box(full.build(black_box(&v)).unwrap())
         })
     });
     g.bench_function("rigid_10_states", |b| {
         b.iter(|| {
             k = k.wrapping_add(1);
             v.aero.cn_beta = nominal.aero.cn_beta * (1.0 + 1e-3 * f64::from(k % 7));
-            black_box(build_plant(black_box(&v), &rigid).unwrap())
+            black_box(rigid.build(black_box(&v)).unwrap())
         })
     });
     g.finish();

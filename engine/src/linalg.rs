@@ -57,41 +57,48 @@ pub fn inv3(m: &M3) -> M3 {
 /// is singular (an axis no effector can reach).
 pub fn right_pseudo_inverse(b: &Mat<f64>) -> Option<Mat<f64>> {
     let (r, c) = (b.nrows(), b.ncols());
-    // BBᵀ is tiny (3×3 or 4×4 for mixing): Gauss–Jordan with partial pivoting in place.
-    let mut g = vec![vec![0.0; 2 * r]; r];
+    // BBᵀ is tiny (3×3 or 4×4 for mixing): Gauss–Jordan with partial pivoting on [BBᵀ | I],
+    // stored flat (one allocation; this runs for every case of a sweep).
+    let w = 2 * r;
+    let mut g = vec![0.0; r * w];
     for i in 0..r {
         for j in 0..r {
-            g[i][j] = (0..c).map(|k| b[(i, k)] * b[(j, k)]).sum();
+            g[i * w + j] = (0..c).map(|k| b[(i, k)] * b[(j, k)]).sum();
         }
-        g[i][r + i] = 1.0;
+        g[i * w + r + i] = 1.0;
     }
-    let scale = (0..r).map(|i| g[i][i].abs()).fold(0.0, f64::max);
+    let scale = (0..r).map(|i| g[i * w + i].abs()).fold(0.0, f64::max);
     if !(scale > 0.0 && scale.is_finite()) {
         return None;
     }
     for col in 0..r {
-        let piv = (col..r).max_by(|&x, &y| g[x][col].abs().total_cmp(&g[y][col].abs()))?;
+        let piv =
+            (col..r).max_by(|&x, &y| g[x * w + col].abs().total_cmp(&g[y * w + col].abs()))?;
         // A pivot below 1e-12 of the largest diagonal entry: an axis no effector can reach.
-        if g[piv][col].abs() <= 1e-12 * scale {
+        if g[piv * w + col].abs() <= 1e-12 * scale {
             return None;
         }
-        g.swap(col, piv);
-        let p = g[col][col];
-        for x in g[col].iter_mut() {
-            *x /= p;
+        if piv != col {
+            for j in 0..w {
+                g.swap(col * w + j, piv * w + j);
+            }
+        }
+        let p = g[col * w + col];
+        for j in 0..w {
+            g[col * w + j] /= p;
         }
         for i in 0..r {
             if i != col {
-                let f = g[i][col];
+                let f = g[i * w + col];
                 if f != 0.0 {
-                    for j in 0..2 * r {
-                        g[i][j] -= f * g[col][j];
+                    for j in 0..w {
+                        g[i * w + j] -= f * g[col * w + j];
                     }
                 }
             }
         }
     }
     Some(Mat::from_fn(c, r, |i, j| {
-        (0..r).map(|k| b[(k, i)] * g[k][r + j]).sum()
+        (0..r).map(|k| b[(k, i)] * g[k * w + r + j]).sum()
     }))
 }

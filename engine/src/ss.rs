@@ -3,6 +3,9 @@
 use faer::prelude::*;
 use faer::{c64, Mat};
 
+/// Names of states, inputs or outputs, shared between systems of the same structure.
+pub type Names = std::sync::Arc<Vec<String>>;
+
 /// ẋ = A x + B u, y = C x + D u, with output i delayed by `output_delay_s[i]` (the exact-delay
 /// form: frequency responses multiply row i by e^{−jωτᵢ}; a model for eigenvalues carries its
 /// delays as Padé states instead and has all delays zero).
@@ -12,9 +15,9 @@ pub struct StateSpace {
     pub b: Mat<f64>,
     pub c: Mat<f64>,
     pub d: Mat<f64>,
-    pub states: Vec<String>,
-    pub inputs: Vec<String>,
-    pub outputs: Vec<String>,
+    pub states: Names,
+    pub inputs: Names,
+    pub outputs: Names,
     pub output_delay_s: Vec<f64>,
 }
 
@@ -102,8 +105,8 @@ impl StateSpace {
                 self.d[(outputs[i], inputs[j])]
             }),
             states: self.states.clone(),
-            inputs: inputs.iter().map(|&j| self.inputs[j].clone()).collect(),
-            outputs: outputs.iter().map(|&i| self.outputs[i].clone()).collect(),
+            inputs: Names::new(inputs.iter().map(|&j| self.inputs[j].clone()).collect()),
+            outputs: Names::new(outputs.iter().map(|&i| self.outputs[i].clone()).collect()),
             output_delay_s: outputs.iter().map(|&i| self.output_delay_s[i]).collect(),
         }
     }
@@ -161,9 +164,9 @@ mod tests {
                 b: Mat::from_fn(n, 1, |i, _| b[i]),
                 c: Mat::from_fn(1, n, |_, j| c[j]),
                 d: Mat::from_fn(1, 1, |_, _| d),
-                states: vec![String::new(); n],
-                inputs: vec!["u".into()],
-                outputs: vec!["y".into()],
+                states: Names::new(vec![String::new(); n]),
+                inputs: Names::new(vec!["u".into()]),
+                outputs: Names::new(vec!["y".into()]),
                 output_delay_s: vec![0.0],
             };
             for &w in &[0.1, 1.0, 5.0] {

@@ -264,3 +264,24 @@ fn stability_axis_outputs() {
         "the output axes do not change the dynamics"
     );
 }
+
+/// The builder that shares names across cases gives exactly the plant `build_plant` gives, and
+/// notices a change of structure.
+#[test]
+fn plant_builder_matches_build_plant() {
+    use disperse_engine::plant::PlantBuilder;
+    let mut v = shuttle();
+    let opts = PlantOptions::from_vehicle(&v);
+    let mut b = PlantBuilder::new(opts.clone());
+    for k in 0..3 {
+        v.aero.cm_alpha *= 1.0 + 0.01 * k as f64;
+        v.flex.frequency_scale = 1.0 + 0.02 * k as f64;
+        assert_eq!(b.build(&v).unwrap(), build_plant(&v, &opts).unwrap());
+    }
+    v.flex.modes.truncate(10);
+    v.surfaces[4].name = "rudder_2".into();
+    let p = b.build(&v).unwrap();
+    assert_eq!(p, build_plant(&v, &opts).unwrap());
+    assert_eq!(p.ss.states.len(), p.ss.nx());
+    assert!(p.ss.inputs.iter().any(|n| n == "delta_cmd_rudder_2"));
+}

@@ -22,9 +22,9 @@ pub fn state_space_json(ss: &StateSpace, extra: Value) -> Value {
         "b": mat(ss.b.as_ref()),
         "c": mat(ss.c.as_ref()),
         "d": mat(ss.d.as_ref()),
-        "states": ss.states,
-        "inputs": ss.inputs,
-        "outputs": ss.outputs,
+        "states": ss.states.as_slice(),
+        "inputs": ss.inputs.as_slice(),
+        "outputs": ss.outputs.as_slice(),
         "output_delay_s": ss.output_delay_s,
     });
     if let (Some(o), Value::Object(e)) = (v.as_object_mut(), extra) {

@@ -8,7 +8,7 @@ use faer::linalg::solvers::DenseSolveCore;
 use faer::{c64, Mat};
 
 use crate::plant::Plant;
-use crate::ss::StateSpace;
+use crate::ss::{Names, StateSpace};
 
 /// A break point: one controller demand before the mixing logic.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -210,9 +210,9 @@ pub fn closed_loop(
         b,
         c,
         d,
-        states: p.states.iter().chain(&ctrl.states).cloned().collect(),
-        inputs: names.iter().map(|n| format!("{n}_injected")).collect(),
-        outputs: names,
+        states: Names::new(p.states.iter().chain(ctrl.states.iter()).cloned().collect()),
+        inputs: Names::new(names.iter().map(|n| format!("{n}_injected")).collect()),
+        outputs: Names::new(names),
         output_delay_s: vec![0.0; 7],
     }
 }
@@ -230,8 +230,8 @@ pub fn open_loop_ss(
     let mut ss = cl.select(&[i], &[i]);
     ss.c = -&ss.c;
     ss.d = -&ss.d;
-    ss.inputs = vec![format!("{}_injected", lp.name())];
-    ss.outputs = vec![format!("minus_{}_computed", lp.name())];
+    ss.inputs = Names::new(vec![format!("{}_injected", lp.name())]);
+    ss.outputs = Names::new(vec![format!("minus_{}_computed", lp.name())]);
     ss
 }
 

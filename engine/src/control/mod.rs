@@ -30,7 +30,7 @@ use faer::{Mat, MatRef};
 
 use crate::plant::{build_plant, idx, Plant, PlantError, PlantOptions};
 use crate::riccati::{lqr, RiccatiError};
-use crate::ss::StateSpace;
+use crate::ss::{Names, StateSpace};
 use crate::vehicle::{RateAxes, Vehicle};
 
 /// Why a controller could not be designed.
@@ -401,9 +401,9 @@ pub fn controller_ss(d: &Design, filters: bool) -> StateSpace {
         b,
         c,
         d: dd,
-        states,
-        inputs: CONTROLLER_INPUTS.iter().map(|s| s.to_string()).collect(),
-        outputs: ALL_LOOPS.iter().map(|l| l.name().to_string()).collect(),
+        states: Names::new(states),
+        inputs: Names::new(CONTROLLER_INPUTS.iter().map(|s| s.to_string()).collect()),
+        outputs: Names::new(ALL_LOOPS.iter().map(|l| l.name().to_string()).collect()),
         output_delay_s: vec![0.0; 7],
     }
 }

@@ -25,7 +25,7 @@ mod rows;
 use faer::Mat;
 
 use crate::linalg::{cross, inv3, right_pseudo_inverse, sub, V3};
-use crate::ss::{pade_delay, StateSpace};
+use crate::ss::{pade_delay, Names, StateSpace};
 use crate::vehicle::{RateAxes, Vehicle};
 use rows::Row;
 
@@ -227,6 +227,89 @@ pub fn input_names(v: &Vehicle) -> Vec<String> {
 
 /// Builds the plant of `v` with `opts`.
 pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError> {
+    build_plant_named(v, opts, None)
+}
+
+/// Names of a plant's states, inputs and outputs, shared between plants of the same structure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantNames {
+    pub states: Names,
+    pub inputs: Names,
+    pub outputs: Names,
+}
+
+/// Builds plants of one vehicle structure (same surfaces, thrusters, modes and options) for many
+/// sets of coefficients, as a sweep does: the names are made once and shared.
+#[derive(Debug, Clone)]
+pub struct PlantBuilder {
+    opts: PlantOptions,
+    names: Option<PlantNames>,
+}
+
+impl PlantBuilder {
+    pub fn new(opts: PlantOptions) -> PlantBuilder {
+        PlantBuilder { opts, names: None }
+    }
+
+    /// The plant of `v`; names are reused when `v` has the structure of the previous vehicle.
+    pub fn build(&mut self, v: &Vehicle) -> Result<Plant, PlantError> {
+        if let Some(names) = &self.names {
+            let k = v.thrusters.len();
+            let same = names.inputs.len() == k + v.surfaces.len() + 1
+                && v.thrusters
+                    .iter()
+                    .zip(names.inputs.iter())
+                    .all(|(j, n)| n.strip_prefix("throttle_") == Some(j.name.as_str()))
+                && v.surfaces
+                    .iter()
+                    .zip(names.inputs[k..].iter())
+                    .all(|(s, n)| n.strip_prefix("delta_cmd_") == Some(s.name.as_str()));
+            if same {
+                let plant = build_plant_named(v, &self.opts, Some(names))?;
+                if plant.ss.states.len() == plant.ss.nx() && plant.ss.outputs.len() == plant.ss.ny()
+                {
+                    return Ok(plant);
+                }
+            }
+        }
+        let plant = build_plant_named(v, &self.opts, None)?;
+        self.names = Some(PlantNames {
+            states: plant.ss.states.clone(),
+            inputs: plant.ss.inputs.clone(),
+            outputs: plant.ss.outputs.clone(),
+        });
+        Ok(plant)
+    }
+}
+
+/// Names collected only when they are being made (a cached set is used otherwise).
+struct NameList {
+    make: bool,
+    names: Vec<String>,
+    count: usize,
+}
+
+impl NameList {
+    fn new(make: bool) -> NameList {
+        NameList {
+            make,
+            names: Vec::new(),
+            count: 0,
+        }
+    }
+    fn push(&mut self, f: impl FnOnce() -> String) {
+        self.count += 1;
+        if self.make {
+            self.names.push(f());
+        }
+    }
+}
+
+fn build_plant_named(
+    v: &Vehicle,
+    opts: &PlantOptions,
+    names: Option<&PlantNames>,
+) -> Result<Plant, PlantError> {
     let mix = mixing(v)?;
     let t = Trim::new(v);
     let ns = v.surfaces.len();
@@ -240,23 +323,27 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     let sens = &v.sensors;
 
     // --- state layout --------------------------------------------------------------------
-    let mut states: Vec<String> = idx::NAMES.iter().map(|s| s.to_string()).collect();
-    let flex0 = states.len();
+    let make = names.is_none();
+    let mut states = NameList::new(make);
+    for s in idx::NAMES {
+        states.push(|| s.to_string());
+    }
+    let flex0 = states.count;
     for i in 1..=nm {
-        states.push(format!("eta_{i}"));
+        states.push(|| format!("eta_{i}"));
     }
     for i in 1..=nm {
-        states.push(format!("eta_dot_{i}"));
+        states.push(|| format!("eta_dot_{i}"));
     }
-    let act0 = states.len();
+    let act0 = states.count;
     if opts.actuators {
         for s in &v.surfaces {
             for q in ["delta", "delta_rate", "ram_ft", "dpf"] {
-                states.push(format!("act_{}_{q}", s.name));
+                states.push(|| format!("act_{}_{q}", s.name));
             }
         }
     }
-    let sens0 = states.len();
+    let sens0 = states.count;
     // Sensor chains: (signal name, low-pass rad/s or 0, delay s). Filters and Padé states are
     // appended after the dynamics rows are known, because their inputs are those rows.
     let rate_names: [&str; 3] = match opts.rate_axes {
@@ -299,16 +386,15 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     };
     for (name, w, tau) in &chains {
         if *w > 0.0 {
-            states.push(format!("{name}_filter"));
+            states.push(|| format!("{name}_filter"));
         }
         let order = if *tau > 0.0 { pade_n } else { 0 };
         for k in 1..=order {
-            states.push(format!("{name}_pade_{k}"));
+            states.push(|| format!("{name}_pade_{k}"));
         }
     }
-    let n = states.len();
-    let inputs = input_names(v);
-    let m = inputs.len();
+    let n = states.count;
+    let m = nj + ns + 1;
     let u_thr = |k: usize| k;
     let u_cmd = |k: usize| nj + k;
     let u_gust = nj + ns;
@@ -493,6 +579,15 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     // --- flex ---------------------------------------------------------------------------------
     let node = |name: &str| v.flex.node_index(name).expect("validated at parse time");
     let surface_node: Vec<usize> = v.surfaces.iter().map(|s| node(&s.node)).collect();
+    // Hinge axis ê and the direction ê × (−x̂) of the surface CG's motion, per surface.
+    let hinge_dirs: Vec<(V3, V3)> = v
+        .surfaces
+        .iter()
+        .map(|s| {
+            let e = s.hinge_axis();
+            (e, cross(e, [-1.0, 0.0, 0.0]))
+        })
+        .collect();
     let jet_node: Vec<usize> = v.thrusters.iter().map(|j| node(&j.node)).collect();
     let mut eta_ddot = Vec::with_capacity(nm);
     for (i, mode) in v.flex.modes.iter().take(nm).enumerate() {
@@ -513,8 +608,7 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
                 &delta[k],
             );
             if let (true, Some(dd)) = (opts.tail_wags_dog, &delta_acc[k]) {
-                let e = s.hinge_axis();
-                let dir = cross(e, [-1.0, 0.0, 0.0]);
+                let (e, dir) = hinge_dirs[k];
                 let gen: f64 = (0..3)
                     .map(|ax| {
                         -s.mass_slug * s.arm_ft * dir[ax] * sh[ax]
@@ -567,10 +661,14 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     // ω̇ × r = −r × ω̇
     let neg_r = crate::linalg::scale(-1.0, r_acc);
     add_cross(&mut accel, neg_r, &omega_dot);
-    for (i, mode) in v.flex.modes.iter().take(nm).enumerate() {
-        for ax in 0..3 {
-            accel[ax].axpy(mode.shape[acc_node][ax], &eta_ddot[i]);
+    // Σ φ(acc)·η̈ over the modes: accumulated densely, then made sparse once.
+    for ax in 0..3 {
+        let mut dense = vec![0.0; n + m];
+        accel[ax].add_to_dense(1.0, &mut dense);
+        for (i, mode) in v.flex.modes.iter().take(nm).enumerate() {
+            eta_ddot[i].add_to_dense(mode.shape[acc_node][ax], &mut dense);
         }
+        accel[ax] = Row::from_dense(n, &dense);
     }
     let state_row = |i: usize| {
         let mut r = z();
@@ -592,7 +690,7 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
     ];
 
     // --- sensor filters and delays ----------------------------------------------------------------
-    let mut outputs: Vec<String> = Vec::new();
+    let mut outputs = NameList::new(make);
     let mut out_rows: Vec<Row> = Vec::new();
     let mut out_delay: Vec<f64> = Vec::new();
     let mut si = sens0;
@@ -628,7 +726,7 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
             y = out;
             si += order;
         }
-        outputs.push(name.to_string());
+        outputs.push(|| name.to_string());
         out_rows.push(y);
         out_delay.push(delay);
     }
@@ -636,7 +734,7 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
 
     // --- truth and effector outputs ---------------------------------------------------------------
     for (i, nm_) in idx::NAMES.iter().enumerate() {
-        outputs.push(nm_.to_string());
+        outputs.push(|| nm_.to_string());
         out_rows.push(state_row(i));
         out_delay.push(0.0);
     }
@@ -656,21 +754,21 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
             r
         }),
     ] {
-        outputs.push(name.into());
+        outputs.push(|| name.into());
         out_rows.push(r);
         out_delay.push(0.0);
     }
     for (k, s) in v.surfaces.iter().enumerate() {
-        outputs.push(format!("delta_{}", s.name));
+        outputs.push(|| format!("delta_{}", s.name));
         out_rows.push(delta[k].clone());
         if opts.actuators {
-            outputs.push(format!("delta_rate_{}", s.name));
+            outputs.push(|| format!("delta_rate_{}", s.name));
             out_rows.push(state_row(act0 + 4 * k + 1));
-            outputs.push(format!("delta_accel_{}", s.name));
+            outputs.push(|| format!("delta_accel_{}", s.name));
             out_rows.push(delta_acc[k].clone().expect("actuators on"));
             out_delay.extend([0.0, 0.0]);
         }
-        outputs.push(format!("hinge_moment_{}", s.name));
+        outputs.push(|| format!("hinge_moment_{}", s.name));
         out_rows.push(hinge[k].clone());
         out_delay.extend([0.0, 0.0]);
     }
@@ -686,9 +784,9 @@ pub fn build_plant(v: &Vehicle, opts: &PlantOptions) -> Result<Plant, PlantError
             b: bm,
             c,
             d,
-            states,
-            inputs,
-            outputs,
+            states: names.map_or_else(|| Names::new(states.names), |c| c.states.clone()),
+            inputs: names.map_or_else(|| Names::new(input_names(v)), |c| c.inputs.clone()),
+            outputs: names.map_or_else(|| Names::new(outputs.names), |c| c.outputs.clone()),
             output_delay_s: out_delay,
         },
         layout: Layout {

@@ -82,6 +82,26 @@ impl Row {
         self.e = out;
     }
 
+    /// dense += k · self, over the concatenated (states, inputs) index.
+    pub fn add_to_dense(&self, k: f64, dense: &mut [f64]) {
+        for &(c, v) in &self.e {
+            dense[c as usize] += k * v;
+        }
+    }
+
+    /// The row holding the non-zeros of `dense` (states then inputs).
+    pub fn from_dense(n: usize, dense: &[f64]) -> Row {
+        Row {
+            n,
+            e: dense
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| **v != 0.0)
+                .map(|(c, &v)| (c as u32, v))
+                .collect(),
+        }
+    }
+
     /// Writes this row as row `i` of (x-matrix, u-matrix).
     pub fn write(&self, xm: &mut Mat<f64>, um: &mut Mat<f64>, i: usize) {
         for &(c, v) in &self.e {
