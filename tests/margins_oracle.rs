@@ -14,9 +14,9 @@ use serde_json::{json, Value};
 const W_MIN: f64 = 1e-3;
 const W_MAX: f64 = 316.227766016838;
 
-fn crossovers(m: &Value) -> Vec<(String, f64, f64)> {
-    m["crossovers"]
-        .as_array()
+/// (kind, frequency, margin) of each entry of a JSON list of crossovers.
+fn crossovers(list: &Value) -> Vec<(String, f64, f64)> {
+    list.as_array()
         .unwrap()
         .iter()
         .map(|c| {
@@ -78,23 +78,12 @@ fn check_model(rigid: bool, cases: &[(&str, &str)]) {
             .iter()
             .find(|m| m["config"] == config && m["loop"] == lp)
             .unwrap_or_else(|| panic!("{config}/{lp} missing from analyze"));
-        let ours = crossovers(m);
+        let ours = crossovers(&m["crossovers"]);
         let oracle = run_oracle(
             "margins.py",
             &json!({"npz": npz, "w_min": W_MIN, "w_max": W_MAX, "points": 60000}),
         );
-        let dense: Vec<(String, f64, f64)> = oracle["dense"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|c| {
-                (
-                    c["kind"].as_str().unwrap().to_owned(),
-                    c["freq_rad_s"].as_f64().unwrap(),
-                    c["margin"].as_f64().unwrap(),
-                )
-            })
-            .collect();
+        let dense = crossovers(&oracle["dense"]);
         // Every crossing the dense oracle finds, disperse finds, and vice versa.
         for d in &dense {
             assert!(

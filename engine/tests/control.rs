@@ -103,6 +103,18 @@ fn margins_of(
         .margins
 }
 
+/// RCS-only and blended closed loops are stable (aero-only is not: the phugoid, VALIDATION.md).
+fn assert_rcs_and_blended_stable(a: &disperse_engine::analysis::CaseAnalysis) {
+    for e in a.eigen.iter().filter(|e| e.config != Config::AeroOnly) {
+        assert!(
+            e.stable,
+            "{} unstable: max Re {}",
+            e.config.name(),
+            e.max_real
+        );
+    }
+}
+
 /// The rebuilt Shuttle against the source's statements (engine/VALIDATION.md explains the
 /// differences): rigid pitch aero-only phase margin ≈ 69° (Fig. 12; ±8° here, the pitch
 /// weights being a gap), an infinite gain margin on the pitch RCS loop with the aero loop
@@ -129,16 +141,7 @@ fn nominal_rigid_shuttle_against_the_source() {
         rcs.gm_high_db.is_none() && rcs.gm_low_db.is_none(),
         "pitch RCS gain margin is infinite: {rcs:?}"
     );
-    for e in &a.eigen {
-        if e.config != Config::AeroOnly {
-            assert!(
-                e.stable,
-                "{} unstable: max Re {}",
-                e.config.name(),
-                e.max_real
-            );
-        }
-    }
+    assert_rcs_and_blended_stable(&a);
 }
 
 /// Full model (50 modes, actuators, sensors, delays, flex filters): RCS-only and blended
@@ -149,16 +152,7 @@ fn nominal_flex_shuttle_is_gain_stabilised() {
     let v = shuttle();
     let d = design(&v).unwrap();
     let a = analyze_case(&v, &d, &AnalysisOptions::default()).unwrap();
-    for e in &a.eigen {
-        if e.config != Config::AeroOnly {
-            assert!(
-                e.stable,
-                "{} unstable: max Re {}",
-                e.config.name(),
-                e.max_real
-            );
-        }
-    }
+    assert_rcs_and_blended_stable(&a);
     for l in &a.loops {
         let m = &l.margins;
         let f = m.flex_gm_db.unwrap();
