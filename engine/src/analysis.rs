@@ -14,7 +14,7 @@ use faer::{c64, Mat};
 use crate::control::{
     closed_loop, controller_ss, interconnect_parts, Config, Design, LoopId, CONFIGS,
 };
-use crate::fastresp::BlockResponse;
+use crate::fastresp::{BlockResponse, ResponseScratch};
 use crate::limitcycle::RcsDescribing;
 use crate::margins::{analysis_grid, loop_margins, LoopMargins, MarginOptions};
 use crate::modes::wn_zeta;
@@ -245,6 +245,8 @@ pub struct CaseModel {
     /// substitution over the systems' strongly connected blocks (see `fastresp`).
     plant_resp: BlockResponse,
     ctrl_resp: BlockResponse,
+    /// Working memory reused across frequencies (one case is analysed on one thread).
+    scratch: RefCell<(ResponseScratch, ResponseScratch, Mat<c64>, Mat<c64>)>,
 }
 
 impl CaseModel {
@@ -282,20 +284,17 @@ impl CaseModel {
             c.d.as_ref(),
             &c.output_delay_s,
         );
-        Ok(CaseModel {
-            plant_pade,
-            plant_margin,
-            controller,
-            plant_resp,
-            ctrl_resp,
-        })
+        let scratch = RefCell::new((plant_resp.scratch(), ctrl_resp.scratch(), Mat::zeros(0, 0), Mat::zeros(0, 0)));
+        Ok(CaseModel { plant_pade, plant_margin, controller, plant_resp, ctrl_resp, scratch })
     }
 
     /// L(jω) with every loop open (7×7): −K(jω)·P_m(jω)·M.
     pub fn loop_transfer(&self, w: f64) -> Mat<c64> {
-        let pm = self.plant_resp.eval(w);
-        let k = self.ctrl_resp.eval(w);
-        let l = &k * &pm;
+        let mut guard = self.scratch.borrow_mut();
+        let (sp, sk, pm, k) = &mut *guard;
+        self.plant_resp.eval_into(w, pm, sp);
+        self.ctrl_resp.eval_into(w, k, sk);
+        let l = &*k * &*pm;
         Mat::from_fn(7, 7, |i, j| -l[(i, j)])
     }
 }
