@@ -98,6 +98,36 @@ fn full_analysis_reports_rcs_limit_cycle_checks() {
                 "{r}"
             );
         }
+        if r["config"] == "rcs_only" && (r["loop"] == "pitch_rcs" || r["loop"] == "yaw_rcs") {
+            // These loops are conditionally stable (a gain-reduction margin at a phase
+            // crossover), and the jet logic's gain rises from 0 at the activation threshold
+            // (‖demand‖ = 0.008): harmonic balance must give a stable cycle just above the
+            // threshold at (nearly) that phase-crossover frequency, N being nearly real there.
+            let m = v["margins"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|m| m["config"] == r["config"] && m["loop"] == r["loop"])
+                .unwrap();
+            let w_pc = m["gm_low_freq_rad_s"]
+                .as_f64()
+                .expect("conditionally stable loop");
+            let small = r["cycles"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|c| c["stable_cycle"] == true)
+                .expect("stable cycle");
+            let (a, w) = (
+                small["amplitude"].as_f64().unwrap(),
+                small["freq_rad_s"].as_f64().unwrap(),
+            );
+            assert!(a > 0.008 && a < 0.0088, "{r}");
+            assert!(
+                (w - w_pc).abs() < 0.02 * w_pc,
+                "cycle at {w} vs phase crossover {w_pc}"
+            );
+        }
         if r["loop"] == "nz_rcs" {
             // The jet logic's gate reads the rotational demands only: no Nz limit cycle.
             assert!(!predicted);

@@ -284,8 +284,20 @@ impl CaseModel {
             c.d.as_ref(),
             &c.output_delay_s,
         );
-        let scratch = RefCell::new((plant_resp.scratch(), ctrl_resp.scratch(), Mat::zeros(0, 0), Mat::zeros(0, 0)));
-        Ok(CaseModel { plant_pade, plant_margin, controller, plant_resp, ctrl_resp, scratch })
+        let scratch = RefCell::new((
+            plant_resp.scratch(),
+            ctrl_resp.scratch(),
+            Mat::zeros(0, 0),
+            Mat::zeros(0, 0),
+        ));
+        Ok(CaseModel {
+            plant_pade,
+            plant_margin,
+            controller,
+            plant_resp,
+            ctrl_resp,
+            scratch,
+        })
     }
 
     /// L(jω) with every loop open (7×7): −K(jω)·P_m(jω)·M.

@@ -139,7 +139,7 @@ pub fn check_loop(
         });
     };
     let mut opts = LimitCycleOptions::new(df.amplitude_range, df.freq_range_rad_s);
-    opts.amplitude_points = 96;
+    opts.amplitude_points = 1000;
     opts.freq_points = 64;
     find_limit_cycles(|w| l(w), |a, w| table.interpolate(a, w), &opts)
 }
