@@ -188,8 +188,11 @@ impl Spec {
             n
         } else {
             let Some(n) = given_cases else {
-                sweep.f64("cases")?;
-                unreachable!("`cases` is absent, so f64 fails");
+                return Err(doc.error_at(
+                    sweep.line_of("cases"),
+                    &sweep.path_of("cases"),
+                    format!("missing key; the {} sampler needs `cases = N`", sampler.name()),
+                ));
             };
             match sampler {
                 SamplerKind::Lhs if n > MAX_CASES_UNFORCED && !force => {
