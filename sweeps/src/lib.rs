@@ -1,4 +1,23 @@
-//! Sweep specs, parameter addressing into vehicle files, samplers (grid, LHS, Monte Carlo,
-//! Sobol), deterministic sharding and the resumable, streaming runner.
+//! Sweep specs, parameter addressing into vehicles, samplers (grid, Latin hypercube,
+//! Monte Carlo, Sobol) and deterministic sharding.
 //!
-//! Not built yet: this crate holds the place of the sweep engine in the workspace layout.
+//! ```text
+//! Spec::parse(file, text)  →  Spec        (form errors, with file:line:key)
+//! spec.resolve(&vehicle)   →  Plan        (paths checked against the vehicle)
+//! plan.values(k)           →  Vec<f64>    (a pure function of (spec, k))
+//! plan.vehicle(k)          →  Vehicle     (the nominal vehicle with case k applied)
+//! "2/8".parse::<Shard>()   →  Shard       (cases k with k mod 8 = 2)
+//! ```
+//!
+//! The spec format and the sampler algorithms (a stability contract) are in `sweeps/SPEC.md`.
+
+pub mod normal;
+pub mod params;
+pub mod sampler;
+pub mod shard;
+pub mod spec;
+
+pub use params::{apply, nominal, paths, ParamError, ParamPath};
+pub use sampler::{Coord, Plan, Sampler};
+pub use shard::{Shard, ShardError};
+pub use spec::{Dist, Moments, Param, SamplerKind, Spec};

@@ -161,7 +161,12 @@ enum Table {
 }
 
 impl Table {
-    const ALL: [Table; 4] = [Table::Mode, Table::Surface, Table::Actuator, Table::Thruster];
+    const ALL: [Table; 4] = [
+        Table::Mode,
+        Table::Surface,
+        Table::Actuator,
+        Table::Thruster,
+    ];
 
     fn prefix(self) -> &'static str {
         match self {
@@ -249,7 +254,9 @@ pub fn paths(vehicle: &Vehicle) -> Vec<String> {
     out.push(DAMPING_SCALE.to_owned());
     for t in Table::ALL {
         let names: Vec<String> = match t {
-            Table::Mode => (1..=vehicle.flex.modes.len()).map(|k| k.to_string()).collect(),
+            Table::Mode => (1..=vehicle.flex.modes.len())
+                .map(|k| k.to_string())
+                .collect(),
             Table::Surface => vehicle.surfaces.iter().map(|s| s.name.clone()).collect(),
             Table::Actuator => vehicle.actuators.iter().map(|s| s.name.clone()).collect(),
             Table::Thruster => vehicle.thrusters.iter().map(|s| s.name.clone()).collect(),
@@ -289,12 +296,12 @@ impl ParamPath {
         {
             match index.parse::<usize>() {
                 Ok(k) if k >= 1 => {}
-                _ => {
-                    return Err(err(
-                        path,
-                        format!("mode index `{index}` must be an integer ≥ 1 (modes are numbered from 1)"),
-                    ))
-                }
+                _ => return Err(err(
+                    path,
+                    format!(
+                        "mode index `{index}` must be an integer ≥ 1 (modes are numbered from 1)"
+                    ),
+                )),
             }
         }
         Ok(ParamPath {
@@ -339,7 +346,11 @@ impl ParamPath {
             let probe = format!("{prefix}[].{field}");
             let best = suggest(&probe, templated.iter().map(|(s, _, _)| s.as_str()))?;
             let (_, t, f) = templated.iter().find(|(s, _, _)| s == best)?;
-            let index = if index.is_empty() { t.placeholder() } else { index };
+            let index = if index.is_empty() {
+                t.placeholder()
+            } else {
+                index
+            };
             return Some(format!("{}[{index}].{f}", t.prefix()));
         }
         suggest(path, forms.iter().map(String::as_str)).map(str::to_owned)
@@ -442,7 +453,11 @@ impl Resolved {
             Target::DampingScale => 1.0,
             Target::Mode(m, f) => {
                 let mode = &v.flex.modes[m];
-                [mode.frequency_rad_s, mode.damping, mode.generalised_mass_slug][f]
+                [
+                    mode.frequency_rad_s,
+                    mode.damping,
+                    mode.generalised_mass_slug,
+                ][f]
             }
             Target::Surface(s, f) => {
                 let fd = &SURFACE_FIELDS[f];
@@ -462,7 +477,10 @@ impl Resolved {
     /// Sets the value (in the path's units); a non-finite value is an error.
     pub fn apply(&self, v: &mut Vehicle, value: f64) -> Result<(), ParamError> {
         if !value.is_finite() {
-            return Err(err(&self.text, format!("cannot apply the non-finite value {value}")));
+            return Err(err(
+                &self.text,
+                format!("cannot apply the non-finite value {value}"),
+            ));
         }
         match self.target {
             Target::Scalar(i) => (SCALARS[i].set)(v, value * SCALARS[i].to_stored),

@@ -128,12 +128,13 @@ impl Spec {
         if !sweep.has("sampler") {
             sweep.str("sampler")?;
         }
-        let sampler = match sweep.choice_or("sampler", &["grid", "lhs", "monte-carlo", "sobol"], "grid")? {
-            "grid" => SamplerKind::Grid,
-            "lhs" => SamplerKind::Lhs,
-            "monte-carlo" => SamplerKind::MonteCarlo,
-            _ => SamplerKind::Sobol,
-        };
+        let sampler =
+            match sweep.choice_or("sampler", &["grid", "lhs", "monte-carlo", "sobol"], "grid")? {
+                "grid" => SamplerKind::Grid,
+                "lhs" => SamplerKind::Lhs,
+                "monte-carlo" => SamplerKind::MonteCarlo,
+                _ => SamplerKind::Sobol,
+            };
         let seed = sweep.usize_or("seed", 0)? as u64;
         let force = sweep.bool_or("force", false)?;
         let given_cases = if sweep.has("cases") {
@@ -158,7 +159,10 @@ impl Spec {
             if let Some(first) = seen.insert(p.path.as_str().to_owned(), p.line) {
                 return Err(t.error(
                     "path",
-                    format!("duplicate parameter `{}` (first given at line {first})", p.path.as_str()),
+                    format!(
+                        "duplicate parameter `{}` (first given at line {first})",
+                        p.path.as_str()
+                    ),
                 ));
             }
             params.push(p);
@@ -191,7 +195,10 @@ impl Spec {
                 return Err(doc.error_at(
                     sweep.line_of("cases"),
                     &sweep.path_of("cases"),
-                    format!("missing key; the {} sampler needs `cases = N`", sampler.name()),
+                    format!(
+                        "missing key; the {} sampler needs `cases = N`",
+                        sampler.name()
+                    ),
                 ));
             };
             match sampler {
@@ -291,7 +298,10 @@ fn param(t: &Tbl, sampler: SamplerKind) -> Result<Param, InputError> {
         [first, second, ..] => {
             return Err(t.error(
                 second,
-                format!("`{first}` and `{second}` both given; give exactly one of {}", DIST_KEYS.join(", ")),
+                format!(
+                    "`{first}` and `{second}` both given; give exactly one of {}",
+                    DIST_KEYS.join(", ")
+                ),
             ))
         }
     };

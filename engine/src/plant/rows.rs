@@ -62,6 +62,13 @@ impl Row {
             self.e = other.e.iter().map(|&(c, v)| (c, k * v)).collect();
             return;
         }
+        // Short rows (a deflection, an air-relative angle) are added in place: no new vector.
+        if other.e.len() <= 4 {
+            for &(c, v) in &other.e {
+                self.add_key(c as usize, k * v);
+            }
+            return;
+        }
         let mut out = Vec::with_capacity(self.e.len() + other.e.len());
         let (mut i, mut j) = (0, 0);
         while i < self.e.len() || j < other.e.len() {
