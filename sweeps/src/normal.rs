@@ -7,6 +7,9 @@
 //!   |x| ≤ 3 and the Laplace continued fraction of the Mills ratio for the tails, so the
 //!   lower tail keeps its relative accuracy (Φ(−8) ≈ 6.2e−16 to about 1e−15 relative).
 
+// The coefficients are AS 241's as published (more digits than an f64 holds).
+#![allow(clippy::excessive_precision)]
+
 const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
 /// Standard normal density φ(x).

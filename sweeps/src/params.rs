@@ -42,12 +42,40 @@ fn err(path: &str, message: impl Into<String>) -> ParamError {
     }
 }
 
-/// A field of the vehicle: stored value = file value × `to_stored`.
+/// How a path's value is stored, converted exactly as the vehicle parser converts it.
+#[derive(Clone, Copy)]
+enum Unit {
+    /// Stored as given.
+    Same,
+    /// Degrees, stored in radians: x·(π/180).
+    Deg,
+    /// Per degree, stored per radian: x/(π/180).
+    PerDeg,
+}
+
+impl Unit {
+    fn store(self, x: f64) -> f64 {
+        match self {
+            Unit::Same => x,
+            Unit::Deg => x * DEG,
+            Unit::PerDeg => x / DEG,
+        }
+    }
+    fn load(self, x: f64) -> f64 {
+        match self {
+            Unit::Same => x,
+            Unit::Deg => x / DEG,
+            Unit::PerDeg => x * DEG,
+        }
+    }
+}
+
+/// A field of the vehicle and the unit of its path.
 struct Field<T> {
     key: &'static str,
     get: fn(&T) -> f64,
     set: fn(&mut T, f64),
-    to_stored: f64,
+    unit: Unit,
 }
 
 macro_rules! fields {
@@ -56,55 +84,54 @@ macro_rules! fields {
             key: $key,
             get: |v: &$t| v.$($f).+,
             set: |v: &mut $t, x: f64| v.$($f).+ = x,
-            to_stored: $conv,
+            unit: $conv,
         } ),* ]
     };
 }
 
-/// Per-degree keys are stored per radian: x/deg → x·180/π per rad.
-const PER_DEG: f64 = 1.0 / DEG;
+use Unit::{Deg, PerDeg, Same};
 
 static SCALARS: &[Field<Vehicle>] = fields![Vehicle;
-    "flight.mach" => flight.mach, 1.0;
-    "flight.velocity_ft_s" => flight.velocity_ft_s, 1.0;
-    "flight.qbar_psf" => flight.qbar_psf, 1.0;
-    "flight.altitude_ft" => flight.altitude_ft, 1.0;
-    "flight.alpha_deg" => flight.alpha_rad, DEG;
-    "flight.gamma_deg" => flight.gamma_rad, DEG;
-    "flight.gravity_ft_s2" => flight.gravity_ft_s2, 1.0;
-    "flight.density_gradient_slug_ft4" => flight.density_gradient_slug_ft4, 1.0;
-    "mass.mass_slug" => mass.mass_slug, 1.0;
-    "geometry.reference_area_ft2" => geometry.area_ft2, 1.0;
-    "geometry.mean_chord_ft" => geometry.chord_ft, 1.0;
-    "geometry.span_ft" => geometry.span_ft, 1.0;
-    "aero.ca0" => aero.ca0, 1.0;
-    "aero.ca_alpha_per_deg" => aero.ca_alpha, PER_DEG;
-    "aero.ca_v_per_ft_s" => aero.ca_v, 1.0;
-    "aero.cy0" => aero.cy0, 1.0;
-    "aero.cy_beta_per_deg" => aero.cy_beta, PER_DEG;
-    "aero.cy_p_per_rad" => aero.cy_p, 1.0;
-    "aero.cy_r_per_rad" => aero.cy_r, 1.0;
-    "aero.cz0" => aero.cz0, 1.0;
-    "aero.cz_alpha_per_deg" => aero.cz_alpha, PER_DEG;
-    "aero.cz_q_per_rad" => aero.cz_q, 1.0;
-    "aero.cz_v_per_ft_s" => aero.cz_v, 1.0;
-    "aero.cm0" => aero.cm0, 1.0;
-    "aero.cm_alpha_per_deg" => aero.cm_alpha, PER_DEG;
-    "aero.cm_alphadot_per_rad" => aero.cm_alphadot, 1.0;
-    "aero.cm_q_per_rad" => aero.cm_q, 1.0;
-    "aero.cl_beta_per_deg" => aero.cl_beta, PER_DEG;
-    "aero.cl_p_per_rad" => aero.cl_p, 1.0;
-    "aero.cl_r_per_rad" => aero.cl_r, 1.0;
-    "aero.cn_beta_per_deg" => aero.cn_beta, PER_DEG;
-    "aero.cn_p_per_rad" => aero.cn_p, 1.0;
-    "aero.cn_r_per_rad" => aero.cn_r, 1.0;
-    "flex.frequency_scale" => flex.frequency_scale, 1.0;
-    "sensors.gyro.delay_s" => sensors.gyro.delay_s, 1.0;
-    "sensors.gyro.bandwidth_hz" => sensors.gyro.bandwidth_hz, 1.0;
-    "sensors.accelerometer.delay_s" => sensors.accelerometer.delay_s, 1.0;
-    "sensors.accelerometer.bandwidth_hz" => sensors.accelerometer.bandwidth_hz, 1.0;
-    "sensors.alpha_beta_delay_s" => sensors.alpha_beta_delay_s, 1.0;
-    "sensors.attitude_delay_s" => sensors.attitude_delay_s, 1.0;
+    "flight.mach" => flight.mach, Same;
+    "flight.velocity_ft_s" => flight.velocity_ft_s, Same;
+    "flight.qbar_psf" => flight.qbar_psf, Same;
+    "flight.altitude_ft" => flight.altitude_ft, Same;
+    "flight.alpha_deg" => flight.alpha_rad, Deg;
+    "flight.gamma_deg" => flight.gamma_rad, Deg;
+    "flight.gravity_ft_s2" => flight.gravity_ft_s2, Same;
+    "flight.density_gradient_slug_ft4" => flight.density_gradient_slug_ft4, Same;
+    "mass.mass_slug" => mass.mass_slug, Same;
+    "geometry.reference_area_ft2" => geometry.area_ft2, Same;
+    "geometry.mean_chord_ft" => geometry.chord_ft, Same;
+    "geometry.span_ft" => geometry.span_ft, Same;
+    "aero.ca0" => aero.ca0, Same;
+    "aero.ca_alpha_per_deg" => aero.ca_alpha, PerDeg;
+    "aero.ca_v_per_ft_s" => aero.ca_v, Same;
+    "aero.cy0" => aero.cy0, Same;
+    "aero.cy_beta_per_deg" => aero.cy_beta, PerDeg;
+    "aero.cy_p_per_rad" => aero.cy_p, Same;
+    "aero.cy_r_per_rad" => aero.cy_r, Same;
+    "aero.cz0" => aero.cz0, Same;
+    "aero.cz_alpha_per_deg" => aero.cz_alpha, PerDeg;
+    "aero.cz_q_per_rad" => aero.cz_q, Same;
+    "aero.cz_v_per_ft_s" => aero.cz_v, Same;
+    "aero.cm0" => aero.cm0, Same;
+    "aero.cm_alpha_per_deg" => aero.cm_alpha, PerDeg;
+    "aero.cm_alphadot_per_rad" => aero.cm_alphadot, Same;
+    "aero.cm_q_per_rad" => aero.cm_q, Same;
+    "aero.cl_beta_per_deg" => aero.cl_beta, PerDeg;
+    "aero.cl_p_per_rad" => aero.cl_p, Same;
+    "aero.cl_r_per_rad" => aero.cl_r, Same;
+    "aero.cn_beta_per_deg" => aero.cn_beta, PerDeg;
+    "aero.cn_p_per_rad" => aero.cn_p, Same;
+    "aero.cn_r_per_rad" => aero.cn_r, Same;
+    "flex.frequency_scale" => flex.frequency_scale, Same;
+    "sensors.gyro.delay_s" => sensors.gyro.delay_s, Same;
+    "sensors.gyro.bandwidth_hz" => sensors.gyro.bandwidth_hz, Same;
+    "sensors.accelerometer.delay_s" => sensors.accelerometer.delay_s, Same;
+    "sensors.accelerometer.bandwidth_hz" => sensors.accelerometer.bandwidth_hz, Same;
+    "sensors.alpha_beta_delay_s" => sensors.alpha_beta_delay_s, Same;
+    "sensors.attitude_delay_s" => sensors.attitude_delay_s, Same;
 ];
 
 /// Inertia tensor entries: (path, row, column, sign of the file value in the tensor).
@@ -122,33 +149,33 @@ const DAMPING_SCALE: &str = "flex.damping_scale";
 const MODE_FIELDS: &[&str] = &["frequency_rad_s", "damping", "generalised_mass_slug"];
 
 static SURFACE_FIELDS: &[Field<Surface>] = fields![Surface;
-    "ca_delta_per_deg" => ca_delta, PER_DEG;
-    "cy_delta_per_deg" => cy_delta, PER_DEG;
-    "cz_delta_per_deg" => cz_delta, PER_DEG;
-    "cl_delta_per_deg" => cl_delta, PER_DEG;
-    "cm_delta_per_deg" => cm_delta, PER_DEG;
-    "cn_delta_per_deg" => cn_delta, PER_DEG;
-    "chm_alpha_per_deg" => chm_alpha, PER_DEG;
-    "chm_beta_per_deg" => chm_beta, PER_DEG;
-    "chm_delta_per_deg" => chm_delta, PER_DEG;
+    "ca_delta_per_deg" => ca_delta, PerDeg;
+    "cy_delta_per_deg" => cy_delta, PerDeg;
+    "cz_delta_per_deg" => cz_delta, PerDeg;
+    "cl_delta_per_deg" => cl_delta, PerDeg;
+    "cm_delta_per_deg" => cm_delta, PerDeg;
+    "cn_delta_per_deg" => cn_delta, PerDeg;
+    "chm_alpha_per_deg" => chm_alpha, PerDeg;
+    "chm_beta_per_deg" => chm_beta, PerDeg;
+    "chm_delta_per_deg" => chm_delta, PerDeg;
 ];
 
 static ACTUATOR_FIELDS: &[Field<Actuator>] = fields![Actuator;
-    "kav_ftlb_per_rad" => kav_ftlb_rad, 1.0;
-    "kact_ft_s_per_ftlb" => kact_ft_s_ftlb, 1.0;
-    "kt_lb_per_ft" => kt_lb_ft, 1.0;
-    "arm_ft" => arm_ft, 1.0;
-    "load_inertia_slug_ft2" => load_inertia_slug_ft2, 1.0;
-    "bearing_damping_ftlb_s" => bearing_damping_ftlb_s, 1.0;
-    "bearing_spring_ftlb_per_rad" => bearing_spring_ftlb_rad, 1.0;
-    "mount_stiffness_lb_per_ft" => mount_stiffness_lb_ft, 1.0;
-    "dpf_time_constant_s" => dpf_time_constant_s, 1.0;
-    "dpf_gain_ftlb_per_lb" => dpf_gain_ftlb_lb, 1.0;
-    "feedback_gain_rad_per_ft" => feedback_gain_rad_ft, 1.0;
+    "kav_ftlb_per_rad" => kav_ftlb_rad, Same;
+    "kact_ft_s_per_ftlb" => kact_ft_s_ftlb, Same;
+    "kt_lb_per_ft" => kt_lb_ft, Same;
+    "arm_ft" => arm_ft, Same;
+    "load_inertia_slug_ft2" => load_inertia_slug_ft2, Same;
+    "bearing_damping_ftlb_s" => bearing_damping_ftlb_s, Same;
+    "bearing_spring_ftlb_per_rad" => bearing_spring_ftlb_rad, Same;
+    "mount_stiffness_lb_per_ft" => mount_stiffness_lb_ft, Same;
+    "dpf_time_constant_s" => dpf_time_constant_s, Same;
+    "dpf_gain_ftlb_per_lb" => dpf_gain_ftlb_lb, Same;
+    "feedback_gain_rad_per_ft" => feedback_gain_rad_ft, Same;
 ];
 
 static THRUSTER_FIELDS: &[Field<Thruster>] = fields![Thruster;
-    "jet_thrust_lb" => jet_thrust_lb, 1.0;
+    "jet_thrust_lb" => jet_thrust_lb, Same;
 ];
 
 /// The kinds of indexed tables a path may address.
@@ -296,12 +323,14 @@ impl ParamPath {
         {
             match index.parse::<usize>() {
                 Ok(k) if k >= 1 => {}
-                _ => return Err(err(
-                    path,
-                    format!(
+                _ => {
+                    return Err(err(
+                        path,
+                        format!(
                         "mode index `{index}` must be an integer ≥ 1 (modes are numbered from 1)"
                     ),
-                )),
+                    ))
+                }
             }
         }
         Ok(ParamPath {
@@ -353,7 +382,16 @@ impl ParamPath {
             };
             return Some(format!("{}[{index}].{f}", t.prefix()));
         }
-        suggest(path, forms.iter().map(String::as_str)).map(str::to_owned)
+        suggest(path, forms.iter().map(String::as_str))
+            .or_else(|| {
+                // A key given without its unit suffix, e.g. `aero.cn_beta`.
+                let stem = format!("{path}_");
+                forms
+                    .iter()
+                    .map(String::as_str)
+                    .find(|f| f.starts_with(&stem))
+            })
+            .map(str::to_owned)
     }
 
     /// The path as written.
@@ -445,7 +483,7 @@ impl Resolved {
     /// resolved against (or have the same tables).
     pub fn nominal(&self, v: &Vehicle) -> f64 {
         match self.target {
-            Target::Scalar(i) => (SCALARS[i].get)(v) / SCALARS[i].to_stored,
+            Target::Scalar(i) => SCALARS[i].unit.load((SCALARS[i].get)(v)),
             Target::Inertia(i) => {
                 let (_, r, c, sign) = INERTIA[i];
                 sign * v.mass.inertia[r][c]
@@ -461,15 +499,15 @@ impl Resolved {
             }
             Target::Surface(s, f) => {
                 let fd = &SURFACE_FIELDS[f];
-                (fd.get)(&v.surfaces[s]) / fd.to_stored
+                fd.unit.load((fd.get)(&v.surfaces[s]))
             }
             Target::Actuator(s, f) => {
                 let fd = &ACTUATOR_FIELDS[f];
-                (fd.get)(&v.actuators[s]) / fd.to_stored
+                fd.unit.load((fd.get)(&v.actuators[s]))
             }
             Target::Thruster(s, f) => {
                 let fd = &THRUSTER_FIELDS[f];
-                (fd.get)(&v.thrusters[s]) / fd.to_stored
+                fd.unit.load((fd.get)(&v.thrusters[s]))
             }
         }
     }
@@ -483,7 +521,7 @@ impl Resolved {
             ));
         }
         match self.target {
-            Target::Scalar(i) => (SCALARS[i].set)(v, value * SCALARS[i].to_stored),
+            Target::Scalar(i) => (SCALARS[i].set)(v, SCALARS[i].unit.store(value)),
             Target::Inertia(i) => {
                 let (_, r, c, sign) = INERTIA[i];
                 v.mass.inertia[r][c] = sign * value;
@@ -504,15 +542,15 @@ impl Resolved {
             }
             Target::Surface(s, f) => {
                 let fd = &SURFACE_FIELDS[f];
-                (fd.set)(&mut v.surfaces[s], value * fd.to_stored)
+                (fd.set)(&mut v.surfaces[s], fd.unit.store(value))
             }
             Target::Actuator(s, f) => {
                 let fd = &ACTUATOR_FIELDS[f];
-                (fd.set)(&mut v.actuators[s], value * fd.to_stored)
+                (fd.set)(&mut v.actuators[s], fd.unit.store(value))
             }
             Target::Thruster(s, f) => {
                 let fd = &THRUSTER_FIELDS[f];
-                (fd.set)(&mut v.thrusters[s], value * fd.to_stored)
+                (fd.set)(&mut v.thrusters[s], fd.unit.store(value))
             }
         }
         Ok(())

@@ -179,7 +179,7 @@ impl Spec {
             let mut n: u64 = 1;
             for p in &params {
                 let levels = p.dist.levels().expect("checked per param") as u64;
-                n = n.checked_mul(levels).unwrap_or(u64::MAX);
+                n = n.saturating_mul(levels);
             }
             if n > MAX_CASES_UNFORCED && !force {
                 return Err(sweep.error(
