@@ -675,13 +675,14 @@ fn build_plant_named(
         r.set_x(i, 1.0);
         r
     };
+    let [g0, g1, g2] = gyro;
     let raw: Vec<Row> = vec![
-        gyro[0].clone(),
-        gyro[1].clone(),
-        gyro[2].clone(),
-        accel[0].clone(),
-        accel[1].clone(),
-        accel[2].clone(),
+        g0,
+        g1,
+        g2,
+        std::mem::replace(&mut accel[0], z()),
+        std::mem::replace(&mut accel[1], z()),
+        accel[2].clone(), // also the nz_g output below
         state_row(idx::ALPHA),
         state_row(idx::BETA),
         state_row(idx::PHI),
@@ -691,7 +692,7 @@ fn build_plant_named(
 
     // --- sensor filters and delays ----------------------------------------------------------------
     let mut outputs = NameList::new(make);
-    let mut out_rows: Vec<Row> = Vec::new();
+    let mut out_rows: Vec<Out> = Vec::new();
     let mut out_delay: Vec<f64> = Vec::new();
     let mut si = sens0;
     for ((name, w, tau), sig) in chains.iter().zip(&raw) {
@@ -727,7 +728,7 @@ fn build_plant_named(
             si += order;
         }
         outputs.push(|| name.to_string());
-        out_rows.push(y);
+        out_rows.push(Out::Row(y));
         out_delay.push(delay);
     }
     debug_assert_eq!(si, n);
@@ -735,7 +736,7 @@ fn build_plant_named(
     // --- truth and effector outputs ---------------------------------------------------------------
     for (i, nm_) in idx::NAMES.iter().enumerate() {
         outputs.push(|| nm_.to_string());
-        out_rows.push(state_row(i));
+        out_rows.push(Out::State(i));
         out_delay.push(0.0);
     }
     let mut p_stab = z();
@@ -755,27 +756,30 @@ fn build_plant_named(
         }),
     ] {
         outputs.push(|| name.into());
-        out_rows.push(r);
+        out_rows.push(Out::Row(r));
         out_delay.push(0.0);
     }
     for (k, s) in v.surfaces.iter().enumerate() {
         outputs.push(|| format!("delta_{}", s.name));
-        out_rows.push(delta[k].clone());
+        out_rows.push(Out::Row(std::mem::replace(&mut delta[k], z())));
         if opts.actuators {
             outputs.push(|| format!("delta_rate_{}", s.name));
-            out_rows.push(state_row(act0 + 4 * k + 1));
+            out_rows.push(Out::State(act0 + 4 * k + 1));
             outputs.push(|| format!("delta_accel_{}", s.name));
-            out_rows.push(delta_acc[k].clone().expect("actuators on"));
+            out_rows.push(Out::Row(delta_acc[k].take().expect("actuators on")));
             out_delay.extend([0.0, 0.0]);
         }
         outputs.push(|| format!("hinge_moment_{}", s.name));
-        out_rows.push(hinge[k].clone());
+        out_rows.push(Out::Row(std::mem::replace(&mut hinge[k], z())));
         out_delay.extend([0.0, 0.0]);
     }
     let mut c = Mat::<f64>::zeros(out_rows.len(), n);
     let mut d = Mat::<f64>::zeros(out_rows.len(), m);
     for (i, r) in out_rows.iter().enumerate() {
-        r.write(&mut c, &mut d, i);
+        match r {
+            Out::Row(r) => r.write(&mut c, &mut d, i),
+            Out::State(j) => c[(i, *j)] = 1.0,
+        }
     }
 
     Ok(Plant {
@@ -797,6 +801,12 @@ fn build_plant_named(
         },
         mixing: mix,
     })
+}
+
+/// An output row: a general functional, or one state (written directly, no row built).
+enum Out {
+    Row(Row),
+    State(usize),
 }
 
 /// out += arm × F (rows).
