@@ -493,6 +493,10 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
             e.min_zeta_wn_rad_s
         );
     }
+    println!("  states that cannot influence the loops (split off; `stable` also needs their eigenvalues at Re <= 0):");
+    for e in a.eigen.iter().filter(|e| !e.neutral_states.is_empty()) {
+        println!("    {:<10} {}", e.config.name(), e.neutral_states.join(" "));
+    }
     println!("\nloop-at-a-time margins (other loops of the configuration closed; '-' = none)");
     println!(
         "  {:<10} {:<11} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9}  crossovers (gain: PM deg, phase: GM dB)",
