@@ -5,7 +5,7 @@
 //! (injection = computed demand) is negative feedback through L: det(I + L) = 0.
 
 use faer::linalg::solvers::DenseSolveCore;
-use faer::{c64, Mat};
+use faer::Mat;
 
 use crate::plant::Plant;
 use crate::ss::{Names, StateSpace};
@@ -108,7 +108,8 @@ pub fn demand_mixing(plant: &Plant) -> Mat<f64> {
     })
 }
 
-/// The measured rows and the demand mixing, computed once per case for [`loop_transfer`].
+/// The measured rows and the demand mixing, computed once per case for L(jω)
+/// (`analysis::CaseModel::loop_transfer`).
 pub fn interconnect_parts(plant: &Plant, ctrl: &StateSpace) -> (Vec<usize>, Mat<f64>) {
     (measured_rows(plant, ctrl), demand_mixing(plant))
 }
@@ -233,21 +234,4 @@ pub fn open_loop_ss(
     ss.inputs = Names::new(vec![format!("{}_injected", lp.name())]);
     ss.outputs = Names::new(vec![format!("minus_{}_computed", lp.name())]);
     ss
-}
-
-/// L(jω) = −K(jω)·P_m(jω)·M, all seven loops open; P_m honours the plant's output delays.
-pub fn loop_transfer(
-    plant: &Plant,
-    ctrl: &StateSpace,
-    rows: &[usize],
-    mix: &Mat<f64>,
-    w: f64,
-) -> Mat<c64> {
-    // Only the measured rows of the plant response are needed: select before solving.
-    let p = plant.ss.freq_response_rows(w, rows);
-    let k = ctrl.freq_response(w);
-    let mixc = Mat::<c64>::from_fn(mix.nrows(), mix.ncols(), |i, j| c64::new(mix[(i, j)], 0.0));
-    let pm = &p * &mixc;
-    let l = &k * &pm;
-    Mat::from_fn(7, 7, |i, j| -l[(i, j)])
 }
