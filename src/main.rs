@@ -161,17 +161,31 @@ struct ExportArgs {
 struct BadInput(InputError);
 
 fn load_vehicle(spec: &str) -> Result<Vehicle> {
-    if let Some(name) = spec.strip_prefix("builtin:") {
-        return Ok(vehicle::builtin(name).map_err(BadInput)?.1);
-    }
-    let text = std::fs::read_to_string(spec)
-        .with_context(|| format!("cannot read vehicle file {spec}"))?;
-    Ok(vehicle::parse_vehicle(spec, &text).map_err(BadInput)?)
+    Ok(load_vehicle_counted(spec)?.0)
+}
+
+/// The vehicle and how many of its values are annotated (from the source, assumed), from one
+/// read and one parse of the file.
+fn load_vehicle_counted(spec: &str) -> Result<(Vehicle, (usize, usize))> {
+    let text = match spec.strip_prefix("builtin:") {
+        Some(name) => std::borrow::Cow::Borrowed(vehicle::builtin_text(name).map_err(BadInput)?),
+        None => std::borrow::Cow::Owned(
+            std::fs::read_to_string(spec)
+                .with_context(|| format!("cannot read vehicle file {spec}"))?,
+        ),
+    };
+    let doc = disperse_engine::input::Doc::parse(spec, &text).map_err(BadInput)?;
+    let v = vehicle::parse_vehicle_doc(&doc).map_err(BadInput)?;
+    let p = doc.provenance();
+    let assumed = p
+        .iter()
+        .filter(|(_, p)| matches!(p, Provenance::Assumed(_)))
+        .count();
+    Ok((v, (p.len() - assumed, assumed)))
 }
 
 fn vehicle_check(spec: &str, as_json: bool) -> Result<()> {
-    let v = load_vehicle(spec)?;
-    let prov = provenance_counts(spec)?;
+    let (v, prov) = load_vehicle_counted(spec)?;
     let opts = PlantOptions::from_vehicle(&v);
     let plant = build_plant(&v, &opts).map_err(|e| anyhow::anyhow!("{spec}: {e}"))?;
     let poles = classify_poles(&plant)
@@ -259,22 +273,6 @@ fn vehicle_check(spec: &str, as_json: bool) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// (from source, assumed) counts of annotated values.
-fn provenance_counts(spec: &str) -> Result<(usize, usize)> {
-    let text = match spec.strip_prefix("builtin:") {
-        Some(name) => vehicle::builtin(name).map_err(BadInput)?.0.to_owned(),
-        None => std::fs::read_to_string(spec)?,
-    };
-    let doc = disperse_engine::input::Doc::parse(spec, &text).map_err(BadInput)?;
-    vehicle::parse_vehicle_doc(&doc).map_err(BadInput)?; // reading records every annotation
-    let p = doc.provenance();
-    let assumed = p
-        .iter()
-        .filter(|(_, p)| matches!(p, Provenance::Assumed(_)))
-        .count();
-    Ok((p.len() - assumed, assumed))
 }
 
 fn export(args: &ExportArgs) -> Result<()> {

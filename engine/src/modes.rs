@@ -5,8 +5,8 @@
 //! p_ki = |v_ki·w_ik| (right eigenvector v, left eigenvector w = row of V⁻¹), which, unlike the
 //! eigenvector alone, does not depend on the states' units.
 
+use faer::c64;
 use faer::linalg::solvers::DenseSolveCore;
-use faer::{c64, Mat};
 
 use crate::plant::{idx, Plant};
 
@@ -127,9 +127,4 @@ pub fn classify_poles(plant: &Plant) -> Result<Vec<NamedPole>, faer::linalg::evd
     }
     out.sort_by(|a, b| a.kind.cmp(&b.kind).then(a.wn_rad_s.total_cmp(&b.wn_rad_s)));
     Ok(out)
-}
-
-/// Poles of a matrix that is already known to be small (helper for tests and summaries).
-pub fn eigenvalues(a: &Mat<f64>) -> Result<Vec<c64>, faer::linalg::evd::EvdError> {
-    a.eigenvalues()
 }

@@ -15,6 +15,12 @@ pub fn builtin_names() -> impl Iterator<Item = &'static str> {
 
 /// The text and parsed vehicle of a built-in, or an error naming the known ones.
 pub fn builtin(name: &str) -> Result<(&'static str, Vehicle), InputError> {
+    let text = builtin_text(name)?;
+    Ok((text, parse_vehicle(&format!("builtin:{name}"), text)?))
+}
+
+/// The text of a built-in vehicle file, or an error naming the known ones.
+pub fn builtin_text(name: &str) -> Result<&'static str, InputError> {
     let Some((_, text)) = BUILTINS.iter().find(|(n, _)| *n == name) else {
         return Err(InputError {
             file: format!("builtin:{name}"),
@@ -29,5 +35,5 @@ pub fn builtin(name: &str) -> Result<(&'static str, Vehicle), InputError> {
             ),
         });
     };
-    Ok((text, parse_vehicle(&format!("builtin:{name}"), text)?))
+    Ok(text)
 }

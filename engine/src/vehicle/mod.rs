@@ -7,7 +7,7 @@
 mod builtin;
 mod parse;
 
-pub use builtin::{builtin, builtin_names, BUILTIN_SHUTTLE_ENTRY};
+pub use builtin::{builtin, builtin_names, builtin_text, BUILTIN_SHUTTLE_ENTRY};
 pub use parse::{parse_vehicle, parse_vehicle_doc};
 
 /// Flight condition at the linearisation point.
