@@ -1,7 +1,8 @@
 //! `disperse`: robustness analysis of flight control systems. A thin CLI over the workspace
 //! crates: argument parsing, file I/O and printing live here, the physics in `disperse-engine`.
 //!
-//! Exit codes: 0 success, 1 a check failed (gates), 2 unusable input or an error.
+//! Exit codes: 0 success, 1 a check failed (gates), 2 unusable input or an error, 130 a sweep
+//! stopped by Ctrl-C or SIGTERM (resumable).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -13,6 +14,8 @@ use disperse_engine::modes::classify_poles;
 use disperse_engine::plant::{build_plant, DelayModel, PlantOptions};
 use disperse_engine::vehicle::{self, Vehicle};
 use serde_json::json;
+
+mod sweep;
 
 #[derive(Parser)]
 #[command(
@@ -40,6 +43,9 @@ enum Command {
     /// Describing functions of built-in nonlinearities and, with a plant, the limit cycles
     /// they predict (negative feedback, 1 + G(jω)·N(a, ω) = 0).
     Df(DfArgs),
+    /// Run a dispersion sweep (or resume one, or one shard of one) into a results directory
+    /// of Parquet tables, and print the worst margins, predicted limit cycles and failures.
+    Sweep(sweep::SweepArgs),
 }
 
 #[derive(clap::Args)]
@@ -919,6 +925,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Export(args) => export(&args),
         Command::Analyze(args) => analyze(&args),
         Command::Df(args) => df(&args),
+        Command::Sweep(args) => sweep::sweep(&args),
     }
 }
 
@@ -933,6 +940,10 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
+            if let Some(i) = e.downcast_ref::<sweep::Interrupted>() {
+                eprintln!("disperse: {i}");
+                return ExitCode::from(130);
+            }
             if let Some(bad) = e.downcast_ref::<BadInput>() {
                 eprintln!("disperse: error: {bad}");
             } else {

@@ -152,14 +152,12 @@ pub fn closed_loop_eigen(config: Config, cl: &StateSpace) -> Result<EigenSummary
     let drop = neutral_states(&cl.a);
     let keep: Vec<usize> = (0..cl.nx()).filter(|j| !drop.contains(j)).collect();
     let a = Mat::from_fn(keep.len(), keep.len(), |i, j| cl.a[(keep[i], keep[j])]);
-    let ev = a
-        .eigenvalues()
-        .map_err(|_| AnalysisError::Eigen(config.name()))?;
+    let ev =
+        crate::linalg::eigenvalues(a.as_ref()).map_err(|_| AnalysisError::Eigen(config.name()))?;
     let mut s = summarise(config, ev);
     if !drop.is_empty() {
         let an = Mat::from_fn(drop.len(), drop.len(), |i, j| cl.a[(drop[i], drop[j])]);
-        s.neutral_eigenvalues = an
-            .eigenvalues()
+        s.neutral_eigenvalues = crate::linalg::eigenvalues(an.as_ref())
             .map_err(|_| AnalysisError::Eigen(config.name()))?;
         s.stable &= s.neutral_eigenvalues.iter().all(|z| z.re <= 0.0);
     }

@@ -102,3 +102,53 @@ pub fn right_pseudo_inverse(b: &Mat<f64>) -> Option<Mat<f64>> {
         (0..r).map(|k| b[(k, i)] * g[k * w + r + j]).sum()
     }))
 }
+
+/// Eigenvalues of a real square matrix by Hessenberg reduction and the unblocked Francis
+/// double-shift QR (LAPACK's `dlahqr` as faer implements it), which gives up with
+/// `NoConvergence` after 30·max(10, n) iterations. faer's default path for n ≥ 75 uses
+/// aggressive early deflation, whose eigenvalue-ordering loop was seen to cycle forever on
+/// dispersed closed loops of this model; a sweep must never hang on one case, so every
+/// eigenvalue problem of the engine goes through here. Non-finite entries are rejected up front.
+pub fn eigenvalues(
+    a: faer::MatRef<'_, f64>,
+) -> Result<Vec<faer::c64>, faer::linalg::evd::EvdError> {
+    use faer::diag::Diag;
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::evd::{self, ComputeEigenvectors, EvdError, EvdParams};
+    use faer::{Par, Spec};
+    let n = a.nrows();
+    assert_eq!(n, a.ncols(), "eigenvalues of a non-square matrix");
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    for j in 0..n {
+        for i in 0..n {
+            if !a[(i, j)].is_finite() {
+                return Err(EvdError::NoConvergence);
+            }
+        }
+    }
+    let mut params: EvdParams = faer::Auto::<f64>::auto();
+    params.schur.blocking_threshold = usize::MAX;
+    let params = Spec::new(params);
+    let mut s_re = Diag::<f64>::zeros(n);
+    let mut s_im = Diag::<f64>::zeros(n);
+    let req = evd::evd_scratch::<f64>(
+        n,
+        ComputeEigenvectors::No,
+        ComputeEigenvectors::No,
+        Par::Seq,
+        params,
+    );
+    evd::evd_real(
+        a,
+        s_re.as_mut(),
+        s_im.as_mut(),
+        None,
+        None,
+        Par::Seq,
+        MemStack::new(&mut MemBuffer::new(req)),
+        params,
+    )?;
+    Ok((0..n).map(|i| faer::c64::new(s_re[i], s_im[i])).collect())
+}

@@ -524,7 +524,7 @@ fn eigenvalues(m: MatRef<'_, f64>) -> Result<Vec<c64>, RiccatiError> {
     if m.nrows() == 0 {
         return Ok(Vec::new());
     }
-    let values = m.eigenvalues().map_err(|_| eigen_failure())?;
+    let values = crate::linalg::eigenvalues(m.as_ref()).map_err(|_| eigen_failure())?;
     if values.iter().all(|l| l.re.is_finite() && l.im.is_finite()) {
         Ok(values)
     } else {

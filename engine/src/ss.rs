@@ -92,7 +92,7 @@ impl StateSpace {
         if self.nx() == 0 {
             return Ok(Vec::new());
         }
-        self.a.eigenvalues()
+        crate::linalg::eigenvalues(self.a.as_ref())
     }
 
     /// The system restricted to the named inputs and outputs (same states).

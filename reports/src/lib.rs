@@ -1,5 +1,7 @@
-//! Everything disperse writes for other tools to read: model exports (JSON, NPZ) now;
-//! the Parquet results schema, writer, reader, gates and HTML reports as they land.
+//! Everything disperse writes for other tools to read: model exports (JSON, NPZ), the Parquet
+//! results dataset of a sweep (schema, writer, reader; `reports/SCHEMA.md`) and SVG plots.
 
 pub mod export;
 pub mod plots;
+pub mod results;
+pub mod summary;

@@ -11,13 +11,16 @@
 //!
 //! The spec format and the sampler algorithms (a stability contract) are in `sweeps/SPEC.md`.
 
+pub mod manifest;
 pub mod normal;
 pub mod params;
+pub mod runner;
 pub mod sampler;
 pub mod shard;
 pub mod spec;
 
 pub use params::{apply, nominal, paths, ParamError, ParamPath};
+pub use runner::{run, Progress, RunError, RunOptions, RunReport, Silent, Sweep};
 pub use sampler::{Coord, Plan, Sampler};
 pub use shard::{Shard, ShardError};
-pub use spec::{Dist, Moments, Param, SamplerKind, Spec};
+pub use spec::{AnalysisSpec, Dist, Model, Moments, Param, SamplerKind, Spec};

@@ -325,6 +325,11 @@ impl Plan {
         self.sampler.cases()
     }
 
+    /// The nominal vehicle the cases are dispersed from.
+    pub fn base_vehicle(&self) -> &Vehicle {
+        &self.base
+    }
+
     /// The nominal value of each parameter (in its path's units), in spec order.
     pub fn nominals(&self) -> &[f64] {
         &self.nominals

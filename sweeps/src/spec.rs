@@ -93,6 +93,91 @@ pub struct Param {
     pub key: String,
 }
 
+/// Which model each case analyses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Model {
+    /// Rigid body, flex modes, actuators, sensors and delays, as the vehicle file sets them.
+    Full,
+    /// Rigid body only: no flex, actuator or sensor dynamics, no flex filters.
+    Rigid,
+}
+
+impl Model {
+    pub fn name(self) -> &'static str {
+        match self {
+            Model::Full => "full",
+            Model::Rigid => "rigid",
+        }
+    }
+}
+
+/// `[analysis]`: how each case is analysed (all keys optional).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AnalysisSpec {
+    pub model: Model,
+    /// Delays in the margins: exact e^{−sτ} (`true`, default) or the Padé states.
+    pub exact_delays: bool,
+    pub w_min_rad_s: f64,
+    pub w_max_rad_s: f64,
+    pub per_decade: usize,
+    /// Describing-function limit-cycle check of the RCS loops.
+    pub describing_function: bool,
+}
+
+impl Default for AnalysisSpec {
+    fn default() -> Self {
+        let d = disperse_engine::analysis::AnalysisOptions::default();
+        AnalysisSpec {
+            model: Model::Full,
+            exact_delays: true,
+            w_min_rad_s: d.w_min_rad_s,
+            w_max_rad_s: d.w_max_rad_s,
+            per_decade: d.per_decade,
+            describing_function: true,
+        }
+    }
+}
+
+fn analysis(t: &Tbl) -> Result<AnalysisSpec, InputError> {
+    let d = AnalysisSpec::default();
+    let model = match t.choice_or("model", &["full", "rigid"], "full")? {
+        "rigid" => Model::Rigid,
+        _ => Model::Full,
+    };
+    let exact_delays = t.choice_or("delays", &["exact", "pade"], "exact")? == "exact";
+    let w_min_rad_s =
+        t.f64_or_where("w_min_rad_s", d.w_min_rad_s, "a positive frequency", |x| {
+            x > 0.0
+        })?;
+    let w_max_rad_s =
+        t.f64_or_where("w_max_rad_s", d.w_max_rad_s, "a positive frequency", |x| {
+            x > 0.0
+        })?;
+    if w_max_rad_s <= w_min_rad_s {
+        return Err(t.error(
+            "w_max_rad_s",
+            format!("expected w_max_rad_s > w_min_rad_s = {w_min_rad_s}, found {w_max_rad_s}"),
+        ));
+    }
+    let per_decade = t.usize_or("per_decade", d.per_decade)?;
+    if !(4..=10_000).contains(&per_decade) {
+        return Err(t.error(
+            "per_decade",
+            format!("expected 4 to 10000 points per decade, found {per_decade}"),
+        ));
+    }
+    let describing_function = t.bool_or("describing_function", true)?;
+    t.finish(&[])?;
+    Ok(AnalysisSpec {
+        model,
+        exact_delays,
+        w_min_rad_s,
+        w_max_rad_s,
+        per_decade,
+        describing_function,
+    })
+}
+
 /// A parsed sweep spec.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Spec {
@@ -107,6 +192,7 @@ pub struct Spec {
     pub cases: u64,
     pub force: bool,
     pub params: Vec<Param>,
+    pub analysis: AnalysisSpec,
 }
 
 const DIST_KEYS: [&str; 5] = ["values", "range", "scale", "normal", "uniform"];
@@ -167,6 +253,10 @@ impl Spec {
             }
             params.push(p);
         }
+        let analysis = match root.opt_table("analysis")? {
+            Some(t) => analysis(&t)?,
+            None => AnalysisSpec::default(),
+        };
         root.finish(&[])?;
 
         let cases = if sampler == SamplerKind::Grid {
@@ -235,6 +325,7 @@ impl Spec {
             cases,
             force,
             params,
+            analysis,
         })
     }
 

@@ -1,0 +1,533 @@
+//! The results dataset of a sweep: Parquet tables in long format, one part file per table per
+//! batch of cases. The schema is documented in `reports/SCHEMA.md`; its column names are a
+//! contract (bump [`SCHEMA_VERSION`] when they change).
+//!
+//! ```text
+//! OUT/cases/PART.parquet         one row per case
+//! OUT/margins/PART.parquet       one row per case × configuration × loop
+//! OUT/crossovers/PART.parquet    one row per gain or phase crossover
+//! OUT/limit_cycles/PART.parquet  one row per case × configuration × RCS loop
+//! OUT/eigenvalues/PART.parquet   one row per closed-loop eigenvalue with Im ≥ 0
+//! ```
+//!
+//! A part is written under a temporary name, fsync'd, renamed into place and the directory
+//! fsync'd, so a reader never sees a half-written file.
+
+use std::fs::{self, File};
+use std::io::{self, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow_array::{
+    ArrayRef, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
+};
+use arrow_schema::{DataType, Field, Schema, SchemaRef};
+use disperse_engine::analysis::CaseAnalysis;
+use disperse_engine::control::CONFIGS;
+use disperse_engine::margins::CrossoverKind;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use sha2::{Digest, Sha256};
+
+/// Version of the table layout below.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// The tables of a results dataset, in the order their parts are written.
+pub const TABLES: [&str; 5] = [
+    "cases",
+    "margins",
+    "crossovers",
+    "limit_cycles",
+    "eigenvalues",
+];
+
+/// One analysed (or failed) case, as the runner hands it to the writer.
+#[derive(Debug, Clone)]
+pub struct CaseRecord {
+    pub case_id: u64,
+    /// Swept parameter values, in spec order (the units of each path).
+    pub values: Vec<f64>,
+    /// The analysis, or the error text of a case that failed.
+    pub outcome: Result<CaseAnalysis, String>,
+}
+
+/// One Parquet file written.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PartFile {
+    pub table: String,
+    /// Relative to the dataset directory, with `/` separators.
+    pub path: String,
+    pub bytes: u64,
+    pub rows: u64,
+    /// SHA-256 of the file, lower-case hex.
+    pub sha256: String,
+}
+
+fn f64_col(v: Vec<Option<f64>>) -> ArrayRef {
+    Arc::new(Float64Array::from(v))
+}
+
+fn str_col(v: Vec<Option<&str>>) -> ArrayRef {
+    Arc::new(StringArray::from(v))
+}
+
+fn field(name: &str, dt: DataType, nullable: bool) -> Field {
+    Field::new(name, dt, nullable)
+}
+
+/// The schema of a table; `params` are the swept parameter paths (columns of `cases`).
+pub fn schema(table: &str, params: &[String]) -> SchemaRef {
+    use DataType::{Boolean, Float64, UInt32, UInt64, Utf8};
+    let key = |fields: &mut Vec<Field>| {
+        fields.push(field("case_id", UInt64, false));
+        fields.push(field("config", Utf8, false));
+        fields.push(field("loop", Utf8, false));
+    };
+    let mut f = Vec::new();
+    match table {
+        "cases" => {
+            f.push(field("case_id", UInt64, false));
+            for p in params {
+                f.push(field(p, Float64, false));
+            }
+            f.push(field("status", Utf8, false));
+            f.push(field("error", Utf8, true));
+            f.push(field("states", UInt32, true));
+            f.push(field("frequency_points", UInt32, true));
+            for c in CONFIGS {
+                let c = c.name();
+                f.push(field(&format!("{c}_stable"), Boolean, true));
+                f.push(field(&format!("{c}_max_real"), Float64, true));
+                f.push(field(&format!("{c}_min_zeta"), Float64, true));
+                f.push(field(&format!("{c}_min_zeta_wn_rad_s"), Float64, true));
+            }
+        }
+        "margins" => {
+            key(&mut f);
+            for name in [
+                "gm_low_db",
+                "gm_low_freq_rad_s",
+                "gm_high_db",
+                "gm_high_freq_rad_s",
+                "pm_deg",
+                "pm_freq_rad_s",
+                "dm_s",
+                "flex_gm_db",
+                "flex_peak_freq_rad_s",
+            ] {
+                f.push(field(name, Float64, true));
+            }
+            f.push(field("gain_crossovers", UInt32, false));
+            f.push(field("phase_crossovers", UInt32, false));
+        }
+        "crossovers" => {
+            key(&mut f);
+            f.push(field("kind", Utf8, false));
+            f.push(field("freq_rad_s", Float64, false));
+            f.push(field("pm_deg", Float64, true));
+            f.push(field("gm_db", Float64, true));
+        }
+        "limit_cycles" => {
+            key(&mut f);
+            f.push(field("predicted", Boolean, false));
+            f.push(field("amplitude", Float64, true));
+            f.push(field("amplitude_jets", Float64, true));
+            f.push(field("freq_rad_s", Float64, true));
+            f.push(field("stable_cycle", Boolean, true));
+            f.push(field("df_gain_margin_db", Float64, true));
+            f.push(field("df_phase_margin_deg", Float64, true));
+            f.push(field("cycles", UInt32, false));
+        }
+        "eigenvalues" => {
+            f.push(field("case_id", UInt64, false));
+            f.push(field("config", Utf8, false));
+            f.push(field("re", Float64, false));
+            f.push(field("im", Float64, false));
+            f.push(field("wn_rad_s", Float64, false));
+            f.push(field("zeta", Float64, false));
+            f.push(field("neutral", Boolean, false));
+        }
+        other => panic!("unknown results table `{other}`"),
+    }
+    Arc::new(Schema::new(f))
+}
+
+/// Rows of the five tables for a batch of cases.
+pub fn record_batches(params: &[String], records: &[CaseRecord]) -> Vec<(String, RecordBatch)> {
+    let mut out = Vec::with_capacity(TABLES.len());
+    let batch = |table: &str, cols: Vec<ArrayRef>| {
+        RecordBatch::try_new(schema(table, params), cols).expect("columns match the schema")
+    };
+
+    // cases
+    {
+        let n = records.len();
+        let mut cols: Vec<ArrayRef> = Vec::new();
+        cols.push(Arc::new(UInt64Array::from_iter_values(
+            records.iter().map(|r| r.case_id),
+        )));
+        for j in 0..params.len() {
+            cols.push(Arc::new(Float64Array::from_iter_values(
+                records.iter().map(|r| r.values[j]),
+            )));
+        }
+        fn ok(r: &CaseRecord) -> Option<&CaseAnalysis> {
+            r.outcome.as_ref().ok()
+        }
+        cols.push(str_col(
+            records
+                .iter()
+                .map(|r| Some(if r.outcome.is_ok() { "ok" } else { "failed" }))
+                .collect(),
+        ));
+        cols.push(str_col(
+            records
+                .iter()
+                .map(|r| r.outcome.as_ref().err().map(String::as_str))
+                .collect(),
+        ));
+        cols.push(Arc::new(UInt32Array::from(
+            records
+                .iter()
+                .map(|r| ok(r).map(|a| a.states as u32))
+                .collect::<Vec<_>>(),
+        )));
+        cols.push(Arc::new(UInt32Array::from(
+            records
+                .iter()
+                .map(|r| ok(r).map(|a| a.frequency_points as u32))
+                .collect::<Vec<_>>(),
+        )));
+        for cfg in CONFIGS {
+            let eig = |r: &CaseRecord| {
+                ok(r).and_then(|a| a.eigen.iter().find(|e| e.config == cfg).cloned())
+            };
+            let e: Vec<_> = records.iter().map(eig).collect();
+            cols.push(Arc::new(BooleanArray::from(
+                e.iter()
+                    .map(|e| e.as_ref().map(|e| e.stable))
+                    .collect::<Vec<_>>(),
+            )));
+            cols.push(f64_col(
+                e.iter().map(|e| e.as_ref().map(|e| e.max_real)).collect(),
+            ));
+            cols.push(f64_col(
+                e.iter()
+                    .map(|e| e.as_ref().map(|e| e.min_zeta).filter(|z| z.is_finite()))
+                    .collect(),
+            ));
+            cols.push(f64_col(
+                e.iter()
+                    .map(|e| {
+                        e.as_ref()
+                            .filter(|e| e.min_zeta.is_finite())
+                            .map(|e| e.min_zeta_wn_rad_s)
+                    })
+                    .collect(),
+            ));
+        }
+        debug_assert!(cols.iter().all(|c| c.len() == n));
+        out.push(("cases".to_owned(), batch("cases", cols)));
+    }
+
+    let analysed = || {
+        records
+            .iter()
+            .filter_map(|r| r.outcome.as_ref().ok().map(|a| (r.case_id, a)))
+    };
+
+    // margins
+    {
+        let (mut id, mut cfg, mut lp) = (Vec::new(), Vec::new(), Vec::new());
+        let mut num: [Vec<Option<f64>>; 9] = Default::default();
+        let (mut ng, mut np) = (Vec::new(), Vec::new());
+        for (case_id, a) in analysed() {
+            for l in &a.loops {
+                let m = &l.margins;
+                id.push(case_id);
+                cfg.push(Some(l.config.name()));
+                lp.push(Some(l.lp.name()));
+                // No phase crossover with |L| ≤ 1: the upper gain margin is infinite.
+                let gm_high = Some(m.gm_high_db.unwrap_or(f64::INFINITY));
+                let vals = [
+                    m.gm_low_db,
+                    m.gm_low_freq_rad_s,
+                    gm_high,
+                    m.gm_high_freq_rad_s,
+                    m.pm_deg,
+                    m.pm_freq_rad_s,
+                    m.dm_s,
+                    m.flex_gm_db,
+                    m.flex_peak_freq_rad_s,
+                ];
+                for (c, v) in num.iter_mut().zip(vals) {
+                    c.push(v);
+                }
+                let count = |k| m.crossovers.iter().filter(|c| c.kind == k).count() as u32;
+                ng.push(count(CrossoverKind::Gain));
+                np.push(count(CrossoverKind::Phase));
+            }
+        }
+        let mut cols: Vec<ArrayRef> =
+            vec![Arc::new(UInt64Array::from(id)), str_col(cfg), str_col(lp)];
+        cols.extend(num.into_iter().map(f64_col));
+        cols.push(Arc::new(UInt32Array::from(ng)));
+        cols.push(Arc::new(UInt32Array::from(np)));
+        out.push(("margins".to_owned(), batch("margins", cols)));
+    }
+
+    // crossovers
+    {
+        let (mut id, mut cfg, mut lp, mut kind) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut w, mut pm, mut gm) = (Vec::new(), Vec::new(), Vec::new());
+        for (case_id, a) in analysed() {
+            for l in &a.loops {
+                for c in &l.margins.crossovers {
+                    id.push(case_id);
+                    cfg.push(Some(l.config.name()));
+                    lp.push(Some(l.lp.name()));
+                    w.push(c.freq_rad_s);
+                    match c.kind {
+                        CrossoverKind::Gain => {
+                            kind.push(Some("gain"));
+                            pm.push(Some(c.margin));
+                            gm.push(None);
+                        }
+                        CrossoverKind::Phase => {
+                            kind.push(Some("phase"));
+                            pm.push(None);
+                            gm.push(Some(c.margin));
+                        }
+                    }
+                }
+            }
+        }
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(UInt64Array::from(id)),
+            str_col(cfg),
+            str_col(lp),
+            str_col(kind),
+            Arc::new(Float64Array::from(w)),
+            f64_col(pm),
+            f64_col(gm),
+        ];
+        out.push(("crossovers".to_owned(), batch("crossovers", cols)));
+    }
+
+    // limit_cycles
+    {
+        let (mut id, mut cfg, mut lp, mut pred) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut num: [Vec<Option<f64>>; 5] = Default::default();
+        let (mut stable, mut count) = (Vec::new(), Vec::new());
+        for (case_id, a) in analysed() {
+            for r in &a.limit_cycles {
+                // The cycle reported is the sustained one (stable by Loeb's criterion) if any,
+                // else the smallest; every cycle's count is in `cycles`.
+                let c = r
+                    .result
+                    .cycles
+                    .iter()
+                    .find(|c| c.stable_cycle)
+                    .or(r.result.cycles.first());
+                id.push(case_id);
+                cfg.push(Some(r.config.name()));
+                lp.push(Some(r.lp.name()));
+                pred.push(r.result.predicted);
+                let vals = [
+                    c.map(|c| c.amplitude),
+                    c.map(|c| c.amplitude * r.jet_levels_per_demand),
+                    c.map(|c| c.freq_rad_s),
+                    r.result.df_gain_margin_db,
+                    r.result.df_phase_margin_deg,
+                ];
+                for (col, v) in num.iter_mut().zip(vals) {
+                    col.push(v);
+                }
+                stable.push(c.map(|c| c.stable_cycle));
+                count.push(r.result.cycles.len() as u32);
+            }
+        }
+        let [amp, amp_j, w, dgm, dpm] = num;
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(UInt64Array::from(id)),
+            str_col(cfg),
+            str_col(lp),
+            Arc::new(BooleanArray::from(pred)),
+            f64_col(amp),
+            f64_col(amp_j),
+            f64_col(w),
+            Arc::new(BooleanArray::from(stable)),
+            f64_col(dgm),
+            f64_col(dpm),
+            Arc::new(UInt32Array::from(count)),
+        ];
+        out.push(("limit_cycles".to_owned(), batch("limit_cycles", cols)));
+    }
+
+    // eigenvalues: the upper half plane only (complex eigenvalues come in conjugate pairs).
+    {
+        let (mut id, mut cfg) = (Vec::new(), Vec::new());
+        let (mut re, mut im, mut wn, mut zeta, mut neutral) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for (case_id, a) in analysed() {
+            for e in &a.eigen {
+                let core = e.eigenvalues.iter().map(|z| (z, false));
+                let side = e.neutral_eigenvalues.iter().map(|z| (z, true));
+                for (z, is_neutral) in core.chain(side).filter(|(z, _)| z.im >= 0.0) {
+                    let (w, zt) = disperse_engine::modes::wn_zeta(*z);
+                    id.push(case_id);
+                    cfg.push(Some(e.config.name()));
+                    re.push(z.re);
+                    im.push(z.im);
+                    wn.push(w);
+                    zeta.push(zt);
+                    neutral.push(is_neutral);
+                }
+            }
+        }
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(UInt64Array::from(id)),
+            str_col(cfg),
+            Arc::new(Float64Array::from(re)),
+            Arc::new(Float64Array::from(im)),
+            Arc::new(Float64Array::from(wn)),
+            Arc::new(Float64Array::from(zeta)),
+            Arc::new(BooleanArray::from(neutral)),
+        ];
+        out.push(("eigenvalues".to_owned(), batch("eigenvalues", cols)));
+    }
+    out
+}
+
+fn writer_properties() -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(
+            ZstdLevel::try_new(3).expect("valid level"),
+        ))
+        .set_statistics_enabled(EnabledStatistics::Page)
+        .set_created_by(format!("disperse {}", env!("CARGO_PKG_VERSION")))
+        .build()
+}
+
+/// Writes `batch` to `dir/rel` atomically: a temporary file in the same directory, fsync,
+/// rename, fsync of the directory.
+pub fn write_parquet_atomic(dir: &Path, rel: &str, batch: &RecordBatch) -> io::Result<PartFile> {
+    let path = dir.join(rel);
+    let parent = path.parent().expect("part paths have a directory");
+    fs::create_dir_all(parent)?;
+    let tmp = tmp_name(&path);
+    let result = (|| {
+        let file = File::create(&tmp)?;
+        let mut w = ArrowWriter::try_new(file, batch.schema(), Some(writer_properties()))
+            .map_err(io::Error::other)?;
+        w.write(batch).map_err(io::Error::other)?;
+        let file = w.into_inner().map_err(io::Error::other)?;
+        file.sync_all()?;
+        Ok::<_, io::Error>(())
+    })();
+    if let Err(e) = result {
+        let _ = fs::remove_file(&tmp);
+        return Err(io::Error::new(
+            e.kind(),
+            format!("writing {}: {e}", tmp.display()),
+        ));
+    }
+    fs::rename(&tmp, &path)
+        .map_err(|e| io::Error::new(e.kind(), format!("renaming to {}: {e}", path.display())))?;
+    sync_dir(parent)?;
+    let (bytes, sha256) = hash_file(&path)?;
+    Ok(PartFile {
+        table: rel.split('/').next().unwrap_or_default().to_owned(),
+        path: rel.to_owned(),
+        bytes,
+        rows: batch.num_rows() as u64,
+        sha256,
+    })
+}
+
+/// Writes `text` to `path` atomically (temporary name, fsync, rename, fsync of the directory).
+pub fn write_atomic(path: &Path, text: &[u8]) -> io::Result<()> {
+    let tmp = tmp_name(path);
+    let write = || -> io::Result<()> {
+        let mut f = File::create(&tmp)?;
+        f.write_all(text)?;
+        f.sync_all()
+    };
+    if let Err(e) = write() {
+        let _ = fs::remove_file(&tmp);
+        return Err(io::Error::new(
+            e.kind(),
+            format!("writing {}: {e}", tmp.display()),
+        ));
+    }
+    fs::rename(&tmp, path)
+        .map_err(|e| io::Error::new(e.kind(), format!("renaming to {}: {e}", path.display())))?;
+    if let Some(parent) = path.parent() {
+        sync_dir(parent)?;
+    }
+    Ok(())
+}
+
+/// `NAME.tmp-PID` next to `path`: never matched by `*.parquet`, unique per process.
+fn tmp_name(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".tmp-{}", std::process::id()));
+    path.with_file_name(name)
+}
+
+fn sync_dir(dir: &Path) -> io::Result<()> {
+    // Makes the rename durable. Opening a directory for fsync works on Unix; elsewhere the
+    // rename is as durable as the platform makes it.
+    #[cfg(unix)]
+    {
+        let d = if dir.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            dir
+        };
+        File::open(d)?.sync_all()?;
+    }
+    #[cfg(not(unix))]
+    let _ = dir;
+    Ok(())
+}
+
+/// Size and SHA-256 (hex) of a file.
+pub fn hash_file(path: &Path) -> io::Result<(u64, String)> {
+    let mut f = File::open(path)?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    let mut bytes = 0u64;
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        bytes += n as u64;
+        h.update(&buf[..n]);
+    }
+    Ok((bytes, hex(&h.finalize())))
+}
+
+/// SHA-256 of bytes, lower-case hex.
+pub fn sha256_hex(data: &[u8]) -> String {
+    hex(&Sha256::digest(data))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Reads every row of a Parquet file.
+pub fn read_parquet(path: &Path) -> io::Result<Vec<RecordBatch>> {
+    let file = File::open(path)
+        .map_err(|e| io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
+    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+        .and_then(|b| b.build())
+        .map_err(|e| io::Error::other(format!("{}: {e}", path.display())))?;
+    reader
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| io::Error::other(format!("{}: {e}", path.display())))
+}

@@ -1,0 +1,603 @@
+//! The sweep runner: enumerate → build → analyse → write, resumable and shardable.
+//!
+//! The cases of a shard are cut into fixed batches of `batch_size` consecutive shard cases.
+//! Batches are analysed one after another, the cases of a batch in parallel on rayon (one
+//! case per task, single-threaded linear algebra inside it), while a writer thread turns the
+//! previous batch into Parquet parts and rewrites the manifest. At most two batches are held
+//! in memory, whatever the size of the sweep.
+//!
+//! A batch's part files have fixed names, and the manifest, rewritten atomically after each
+//! batch, lists the batches that are complete. After a kill at any moment, `--resume` keeps
+//! exactly the listed batches and recomputes the others, overwriting any part a killed
+//! process renamed into place before it could list it (the same case ids, the same numbers):
+//! no case is lost and none is duplicated.
+
+use std::collections::HashMap;
+use std::fs;
+use std::io;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::sync_channel;
+use std::sync::{Arc, Mutex};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use disperse_engine::analysis::{analyze_case_with_df, AnalysisOptions};
+use disperse_engine::control::{design, Design};
+use disperse_engine::input::{Doc, InputError};
+use disperse_engine::limitcycle::{rcs_describing, RcsDescribing};
+use disperse_engine::plant::{mixing, DelayModel, PlantOptions};
+use disperse_engine::vehicle::{builtin_text, parse_vehicle_doc, Vehicle};
+use disperse_reports::results::{self, CaseRecord};
+use rayon::prelude::*;
+
+use crate::manifest::{self, Manifest, Part};
+use crate::{Model, Plan, Shard, Spec};
+
+/// The built-in Shuttle dispersion sweep (`disperse sweep` without a spec).
+pub const DEFAULT_SPEC_NAME: &str = "builtin:shuttle-dispersions";
+pub const DEFAULT_SPEC: &str = include_str!("../specs/shuttle-dispersions.toml");
+
+/// Why a run did not happen or did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A problem with the spec or the vehicle, found before any case runs.
+    #[error(transparent)]
+    Input(#[from] InputError),
+    /// The output directory holds something this run must not touch or add to.
+    #[error("{0}")]
+    Refused(String),
+    #[error("controller design at the nominal point failed: {0}")]
+    Design(String),
+    #[error("describing functions of the nominal vehicle: {0}")]
+    Describing(String),
+    #[error("{0}")]
+    Io(#[from] io::Error),
+}
+
+/// A spec ready to run: parsed, its vehicle read and every path checked.
+pub struct Sweep {
+    pub spec_file: String,
+    pub spec_text: String,
+    pub spec: Spec,
+    pub plan: Plan,
+    pub vehicle_sha256: String,
+}
+
+impl Sweep {
+    /// Parses `text` (read from `file`), reads the vehicle it names (a path relative to the
+    /// spec's directory, or `builtin:NAME`) and resolves every parameter path.
+    pub fn load(file: &str, text: &str) -> Result<Sweep, RunError> {
+        let spec = Spec::parse(file, text)?;
+        let (vehicle_file, vehicle_text) = match spec.vehicle.strip_prefix("builtin:") {
+            Some(name) => (spec.vehicle.clone(), builtin_text(name)?.to_owned()),
+            None => {
+                let base = Path::new(file).parent().unwrap_or(Path::new(""));
+                let path = base.join(&spec.vehicle);
+                let text = fs::read_to_string(&path).map_err(|e| {
+                    let doc = Doc::parse(file, text).expect("parsed above");
+                    let sweep = doc.root().table("sweep").expect("parsed above");
+                    sweep.error(
+                        "vehicle",
+                        format!("cannot read vehicle file {}: {e}", path.display()),
+                    )
+                })?;
+                (path.display().to_string(), text)
+            }
+        };
+        let doc = Doc::parse(&vehicle_file, &vehicle_text)?;
+        let vehicle = parse_vehicle_doc(&doc)?;
+        let plan = spec.resolve(&vehicle)?;
+        Ok(Sweep {
+            spec_file: file.to_owned(),
+            spec_text: text.to_owned(),
+            spec,
+            plan,
+            vehicle_sha256: results::sha256_hex(vehicle_text.as_bytes()),
+        })
+    }
+
+    /// The analysis options of a case vehicle.
+    pub fn analysis_options(&self, v: &Vehicle) -> AnalysisOptions {
+        let a = &self.spec.analysis;
+        let mut o = AnalysisOptions {
+            w_min_rad_s: a.w_min_rad_s,
+            w_max_rad_s: a.w_max_rad_s,
+            per_decade: a.per_decade,
+            margin_delays: if a.exact_delays {
+                DelayModel::Exact
+            } else {
+                DelayModel::Pade
+            },
+            ..AnalysisOptions::default()
+        };
+        if a.model == Model::Rigid {
+            o.plant = Some(PlantOptions::rigid(
+                v.options.rate_axes,
+                v.options.turn_coordination,
+            ));
+            o.flex_filters = false;
+        }
+        o
+    }
+
+    /// The analysis settings as recorded in the manifest.
+    pub fn analysis_json(&self) -> serde_json::Value {
+        let a = &self.spec.analysis;
+        serde_json::json!({
+            "model": a.model.name(),
+            "delays": if a.exact_delays { "exact" } else { "pade" },
+            "w_min_rad_s": a.w_min_rad_s,
+            "w_max_rad_s": a.w_max_rad_s,
+            "per_decade": a.per_decade,
+            "describing_function": a.describing_function,
+            "controller": "designed once at the nominal vehicle, held fixed",
+        })
+    }
+
+    /// Column names of the swept parameters (their paths).
+    pub fn param_names(&self) -> Vec<String> {
+        self.spec
+            .params
+            .iter()
+            .map(|p| p.path.as_str().to_owned())
+            .collect()
+    }
+}
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub out: PathBuf,
+    pub shard: Shard,
+    pub resume: bool,
+    /// Cases per batch of a new run (a resumed run keeps its manifest's).
+    pub batch_size: u64,
+    /// Worker threads (`None`: rayon's default, one per core).
+    pub threads: Option<usize>,
+}
+
+/// What the runner reports as it goes.
+pub trait Progress: Sync {
+    /// `done` of `planned` shard cases were already complete (resumed).
+    fn start(&self, planned: u64, done: u64);
+    /// `cases` more were written, `failed` of them failed.
+    fn advance(&self, cases: u64, failed: u64);
+    fn finish(&self);
+}
+
+/// Reports nothing.
+pub struct Silent;
+
+impl Progress for Silent {
+    fn start(&self, _: u64, _: u64) {}
+    fn advance(&self, _: u64, _: u64) {}
+    fn finish(&self) {}
+}
+
+/// How a run ended.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    pub manifest_path: PathBuf,
+    pub manifest: Manifest,
+    /// Cases computed by this process.
+    pub computed: u64,
+    /// Stopped early by the stop flag; the manifest says `interrupted`.
+    pub interrupted: bool,
+    /// This process's wall time and writer time, seconds.
+    pub wall_s: f64,
+    pub write_s: f64,
+    pub analysis_s: f64,
+}
+
+fn now_unix() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+/// Describing-function tables per distinct jet logic. A case shares the nominal tables unless
+/// its parameters change the jet mixing (thruster data, mass properties) or the modulators.
+struct DfTables {
+    nominal_key: Vec<u64>,
+    nominal: Arc<RcsDescribing>,
+    other: Mutex<HashMap<Vec<u64>, Arc<RcsDescribing>>>,
+}
+
+/// Distinct jet-logic settings kept; beyond that a case builds its own tables.
+const DF_CACHE_ENTRIES: usize = 64;
+
+fn jet_logic_key(v: &Vehicle) -> Result<Vec<u64>, String> {
+    let mix = mixing(v).map_err(|e| e.to_string())?;
+    let kj = &mix.kjmix;
+    let mut key = Vec::with_capacity(kj.nrows() * kj.ncols() + 3);
+    for j in 0..kj.ncols() {
+        for i in 0..kj.nrows() {
+            key.push(kj[(i, j)].to_bits());
+        }
+    }
+    key.push(v.rcs.activation_threshold.to_bits());
+    key.push(v.rcs.pwm_period_s.to_bits());
+    key.push(v.rcs.pwm_min_on_time_s.to_bits());
+    Ok(key)
+}
+
+fn build_df(v: &Vehicle) -> Result<RcsDescribing, String> {
+    let mix = mixing(v).map_err(|e| e.to_string())?;
+    rcs_describing(&mix, &v.rcs, &Default::default()).map_err(|e| e.to_string())
+}
+
+impl DfTables {
+    fn new(nominal: &Vehicle) -> Result<DfTables, String> {
+        Ok(DfTables {
+            nominal_key: jet_logic_key(nominal)?,
+            nominal: Arc::new(build_df(nominal)?),
+            other: Mutex::new(HashMap::new()),
+        })
+    }
+
+    fn for_case(&self, v: &Vehicle) -> Result<Arc<RcsDescribing>, String> {
+        let key = jet_logic_key(v)?;
+        if key == self.nominal_key {
+            return Ok(self.nominal.clone());
+        }
+        if let Some(t) = self.other.lock().expect("not poisoned").get(&key) {
+            return Ok(t.clone());
+        }
+        let t = Arc::new(build_df(v)?);
+        let mut other = self.other.lock().expect("not poisoned");
+        if other.len() < DF_CACHE_ENTRIES {
+            other.insert(key, t.clone());
+        }
+        Ok(t)
+    }
+}
+
+/// Analyses one case; a numerical failure or a panic becomes the case's error text.
+fn analyse_case(
+    sweep: &Sweep,
+    design: &Design,
+    df: Option<&DfTables>,
+    k: u64,
+) -> (CaseRecord, f64) {
+    let t0 = Instant::now();
+    let values = sweep.plan.values(k);
+    let outcome = catch_unwind(AssertUnwindSafe(|| {
+        let v = sweep.plan.vehicle(k);
+        let opts = sweep.analysis_options(&v);
+        let tables = match df {
+            Some(df) => Some(
+                df.for_case(&v)
+                    .map_err(|e| format!("describing functions: {e}"))?,
+            ),
+            None => None,
+        };
+        analyze_case_with_df(&v, design, &opts, tables.as_deref()).map_err(|e| e.to_string())
+    }))
+    .unwrap_or_else(|panic| {
+        let msg = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("(no message)");
+        Err(format!("internal error (panic): {msg}"))
+    });
+    let record = CaseRecord {
+        case_id: k,
+        values,
+        outcome,
+    };
+    (record, t0.elapsed().as_secs_f64())
+}
+
+/// The manifest of a new run.
+fn new_manifest(sweep: &Sweep, opts: &RunOptions, threads: usize) -> Manifest {
+    let total = sweep.plan.cases();
+    let now = now_unix();
+    Manifest {
+        format: manifest::FORMAT.to_owned(),
+        schema_version: results::SCHEMA_VERSION,
+        engine_version: env!("CARGO_PKG_VERSION").to_owned(),
+        spec: manifest::SpecInfo {
+            name: sweep.spec.name.clone(),
+            file: sweep.spec_file.clone(),
+            sha256: results::sha256_hex(sweep.spec_text.as_bytes()),
+            text: sweep.spec_text.clone(),
+        },
+        vehicle: manifest::VehicleInfo {
+            source: sweep.spec.vehicle.clone(),
+            name: sweep.plan.base_vehicle().name.clone(),
+            sha256: sweep.vehicle_sha256.clone(),
+        },
+        cases_total: total,
+        shard: manifest::ShardInfo {
+            index: opts.shard.index,
+            count: opts.shard.count,
+        },
+        cases_planned: opts.shard.len(total),
+        cases_done: 0,
+        cases_failed: 0,
+        batch_size: opts.batch_size,
+        status: "running".to_owned(),
+        backend: manifest::BackendInfo {
+            name: "cpu".to_owned(),
+            threads,
+            adapter: None,
+        },
+        parameters: sweep
+            .spec
+            .params
+            .iter()
+            .zip(sweep.plan.nominals())
+            .map(|(p, &nominal)| manifest::ParameterInfo {
+                path: p.path.as_str().to_owned(),
+                nominal,
+            })
+            .collect(),
+        analysis: sweep.analysis_json(),
+        timings: manifest::Timings {
+            started_unix_s: now,
+            updated_unix_s: now,
+            ..Default::default()
+        },
+        parts: Vec::new(),
+    }
+}
+
+/// Checks what is already in `out` against this run: the same sweep (spec, vehicle, engine
+/// and schema) and a compatible sharding. Returns this shard's manifest when resuming.
+fn check_existing(opts: &RunOptions, fresh: &Manifest) -> Result<Option<Manifest>, RunError> {
+    let own_path = manifest::manifest_path(&opts.out, opts.shard);
+    let mut own = None;
+    for (path, m) in manifest::read_all(&opts.out)? {
+        let what = path.display();
+        let same = [
+            ("spec", m.spec.sha256 == fresh.spec.sha256),
+            ("vehicle file", m.vehicle.sha256 == fresh.vehicle.sha256),
+            ("engine version", m.engine_version == fresh.engine_version),
+            ("schema version", m.schema_version == fresh.schema_version),
+        ];
+        if let Some((differs, _)) = same.iter().find(|(_, ok)| !ok) {
+            return Err(RunError::Refused(format!(
+                "{}: holds results of a different sweep (its {differs} differs: spec `{}` from {}); use another --out directory",
+                what, m.spec.name, m.spec.file
+            )));
+        }
+        if m.shard.count != opts.shard.count {
+            return Err(RunError::Refused(format!(
+                "{what}: holds shard {}/{} of this sweep, which overlaps shard {} (cut into {} shards); use the same shard count, or another --out directory",
+                m.shard.index, m.shard.count, opts.shard, opts.shard.count
+            )));
+        }
+        if path == own_path {
+            own = Some(m);
+        }
+    }
+    match own {
+        Some(m) if !opts.resume => Err(RunError::Refused(format!(
+            "{}: {} already holds {} of {} cases of this run ({}); pass --resume to continue it, or choose another --out directory",
+            own_path.display(),
+            opts.out.display(),
+            m.cases_done,
+            m.cases_planned,
+            m.status
+        ))),
+        Some(m) => {
+            if m.batch_size == 0 {
+                return Err(RunError::Refused(format!(
+                    "{}: key `batch_size`: must be at least 1",
+                    own_path.display()
+                )));
+            }
+            Ok(Some(m))
+        }
+        None => Ok(None),
+    }
+}
+
+/// Removes temporary files a killed process of this shard left behind.
+fn remove_stale_temporaries(out: &Path, shard: Shard) -> io::Result<()> {
+    let prefix = format!("part-s{}of{}-", shard.index, shard.count);
+    for table in results::TABLES {
+        let dir = out.join(table);
+        let Ok(entries) = fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries {
+            let path = entry?.path();
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            if name.starts_with(&prefix) && name.contains(".parquet.tmp-") {
+                fs::remove_file(&path)?;
+            }
+        }
+    }
+    let own = manifest::manifest_path(out, shard);
+    let prefix = format!("{}.tmp-", own.file_name().unwrap().to_string_lossy());
+    if let Ok(entries) = fs::read_dir(out) {
+        for entry in entries {
+            let path = entry?.path();
+            if path
+                .file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(&prefix))
+            {
+                fs::remove_file(&path)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Runs (or resumes) a sweep into `opts.out`. Stops cleanly after the batch in flight when
+/// `stop` becomes true.
+pub fn run(
+    sweep: &Sweep,
+    opts: &RunOptions,
+    stop: &AtomicBool,
+    progress: &dyn Progress,
+) -> Result<RunReport, RunError> {
+    let started = Instant::now();
+    let pool = {
+        let mut b = rayon::ThreadPoolBuilder::new();
+        if let Some(n) = opts.threads {
+            b = b.num_threads(n);
+        }
+        b.build()
+            .map_err(|e| RunError::Io(io::Error::other(e.to_string())))?
+    };
+    let threads = pool.current_num_threads();
+    let fresh = new_manifest(sweep, opts, threads);
+    let mut m = match check_existing(opts, &fresh)? {
+        Some(mut old) => {
+            old.backend = fresh.backend.clone();
+            old
+        }
+        None => fresh,
+    };
+    m.timings.sessions += 1;
+    m.status = "running".to_owned();
+    fs::create_dir_all(&opts.out)
+        .map_err(|e| io::Error::new(e.kind(), format!("creating {}: {e}", opts.out.display())))?;
+    remove_stale_temporaries(&opts.out, opts.shard)?;
+
+    // Keep only listed batches whose files are all present at their recorded sizes.
+    m.parts.retain(|p| {
+        p.files.len() == results::TABLES.len()
+            && p.files
+                .iter()
+                .all(|f| fs::metadata(opts.out.join(&f.path)).is_ok_and(|md| md.len() == f.bytes))
+    });
+    m.cases_done = m.parts.iter().map(|p| p.cases).sum();
+    m.cases_failed = m.parts.iter().map(|p| p.failed).sum();
+    let manifest_path = manifest::manifest_path(&opts.out, opts.shard);
+    manifest::write(&manifest_path, &m)?;
+
+    let batch = m.batch_size;
+    let planned = m.cases_planned;
+    let n_batches = planned.div_ceil(batch);
+    let done: std::collections::HashSet<u64> = m.parts.iter().map(|p| p.batch).collect();
+    let pending: Vec<u64> = (0..n_batches).filter(|b| !done.contains(b)).collect();
+    progress.start(planned, m.cases_done);
+
+    let nominal = sweep.plan.base_vehicle();
+    let design = design(nominal).map_err(|e| RunError::Design(e.to_string()))?;
+    let df = if sweep.spec.analysis.describing_function {
+        Some(DfTables::new(nominal).map_err(RunError::Describing)?)
+    } else {
+        None
+    };
+    let params = sweep.param_names();
+    let shard = opts.shard;
+    let total = sweep.plan.cases();
+    let out = opts.out.clone();
+
+    // Writer thread: Parquet parts and the manifest, one batch behind the analysis.
+    let (tx, rx) = sync_channel::<(u64, Vec<CaseRecord>, f64)>(1);
+    let writer_failed = AtomicBool::new(false);
+    let session_wall = started;
+    let result = std::thread::scope(|scope| {
+        let writer = scope.spawn(|| -> Result<(Manifest, f64, u64), io::Error> {
+            let mut m = m;
+            let mut write_s = 0.0;
+            let mut computed = 0u64;
+            let mut last_update = started;
+            for (b, records, analysis_s) in rx {
+                let t0 = Instant::now();
+                let written = (|| -> io::Result<Vec<manifest::PartFile>> {
+                    let mut files = Vec::with_capacity(results::TABLES.len());
+                    for (table, rb) in results::record_batches(&params, &records) {
+                        let rel = manifest::part_path(&table, shard, b);
+                        files.push(results::write_parquet_atomic(&out, &rel, &rb)?.into());
+                    }
+                    Ok(files)
+                })();
+                let files = match written {
+                    Ok(f) => f,
+                    Err(e) => {
+                        writer_failed.store(true, Ordering::SeqCst);
+                        return Err(e);
+                    }
+                };
+                let failed = records.iter().filter(|r| r.outcome.is_err()).count() as u64;
+                let part = Part {
+                    batch: b,
+                    first_case: records.first().map_or(0, |r| r.case_id),
+                    last_case: records.last().map_or(0, |r| r.case_id),
+                    cases: records.len() as u64,
+                    failed,
+                    files,
+                };
+                let at = m.parts.partition_point(|p| p.batch < b);
+                m.parts.insert(at, part);
+                m.cases_done += records.len() as u64;
+                m.cases_failed += failed;
+                computed += records.len() as u64;
+                m.timings.analysis_s += analysis_s;
+                let dt = t0.elapsed().as_secs_f64();
+                write_s += dt;
+                m.timings.write_s += dt;
+                m.timings.wall_s += last_update.elapsed().as_secs_f64();
+                last_update = Instant::now();
+                m.timings.updated_unix_s = now_unix();
+                let t1 = Instant::now();
+                if let Err(e) = manifest::write(&manifest_path, &m) {
+                    writer_failed.store(true, Ordering::SeqCst);
+                    return Err(e);
+                }
+                let dt = t1.elapsed().as_secs_f64();
+                write_s += dt;
+                m.timings.write_s += dt;
+                progress.advance(records.len() as u64, failed);
+            }
+            Ok((m, write_s, computed))
+        });
+
+        let mut analysis_total = 0.0;
+        for &b in &pending {
+            if stop.load(Ordering::SeqCst) || writer_failed.load(Ordering::SeqCst) {
+                break;
+            }
+            let first = b * batch;
+            let last = ((b + 1) * batch).min(planned);
+            // Shard case j is sweep case index + j·count.
+            let ids: Vec<u64> = (first..last)
+                .map(|j| shard.index + j * shard.count)
+                .filter(|&k| k < total)
+                .collect();
+            let computed: Vec<(CaseRecord, f64)> = pool.install(|| {
+                ids.par_iter()
+                    .map(|&k| analyse_case(sweep, &design, df.as_ref(), k))
+                    .collect()
+            });
+            let secs: f64 = computed.iter().map(|c| c.1).sum();
+            analysis_total += secs;
+            let records = computed.into_iter().map(|c| c.0).collect();
+            if tx.send((b, records, secs)).is_err() {
+                break;
+            }
+        }
+        drop(tx);
+        let joined = writer.join().expect("writer thread does not panic");
+        joined.map(|w| (w, analysis_total))
+    });
+    let ((mut m, write_s, computed), analysis_s) = result?;
+    let interrupted = m.cases_done < m.cases_planned;
+    m.status = if interrupted {
+        "interrupted"
+    } else {
+        "complete"
+    }
+    .to_owned();
+    m.timings.updated_unix_s = now_unix();
+    manifest::write(&manifest_path, &m)?;
+    progress.finish();
+    Ok(RunReport {
+        manifest_path,
+        manifest: m,
+        computed,
+        interrupted,
+        wall_s: session_wall.elapsed().as_secs_f64(),
+        write_s,
+        analysis_s,
+    })
+}
