@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Runs the whole test suite: prepares the Python oracles (numpy, scipy, python-control) in a
+# Runs the whole test suite: prepares the Python oracles and clients (numpy, scipy, python-control, pyarrow, DuckDB) in a
 # virtual environment once, then `cargo test --workspace`. An oracle that cannot run fails its
 # test; nothing is skipped.
 set -euo pipefail
@@ -13,5 +13,5 @@ if [ ! -x "$venv/bin/python" ] || ! cmp -s "$req" "$stamp"; then
   cp "$req" "$stamp"
 fi
 export DISPERSE_PYTHON="$venv/bin/python"
-"$DISPERSE_PYTHON" -c "import numpy, scipy, control; print('oracles: numpy', numpy.__version__, 'scipy', scipy.__version__, 'control', control.__version__)"
+"$DISPERSE_PYTHON" -c "import numpy, scipy, control, pyarrow, duckdb; print('oracles: numpy', numpy.__version__, 'scipy', scipy.__version__, 'control', control.__version__, 'pyarrow', pyarrow.__version__, 'duckdb', duckdb.__version__)"
 exec cargo test --workspace "$@"

@@ -1,0 +1,408 @@
+//! `disperse sweep` end to end: shards equal one run row for row, a run killed at any moment
+//! (SIGKILL, SIGINT) and resumed equals an uninterrupted one, nothing is duplicated, bad
+//! input and foreign directories are refused before any work.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use arrow_array::{
+    Array, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
+};
+use common::{disperse, path_str, scratch};
+use disperse_reports::results::{read_parquet, TABLES};
+
+/// A rigid-body Latin hypercube: fast enough to run many times in a test.
+const SPEC: &str = r#"
+[sweep]
+name = "test-rigid"
+vehicle = "builtin:shuttle-entry"
+sampler = "lhs"
+seed = 7
+cases = 45
+
+[analysis]
+model = "rigid"
+describing_function = false
+
+[[param]]
+path = "flight.qbar_psf"
+range = { from = 2.0, to = 10.0 }
+
+[[param]]
+path = "aero.cn_beta_per_deg"
+scale = { from = 0.8, to = 1.2 }
+
+[[param]]
+path = "sensors.gyro.delay_s"
+uniform = { from = 0.01, to = 0.04 }
+"#;
+
+fn write_spec(dir: &Path, name: &str, text: &str) -> String {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p.to_str().unwrap().to_owned()
+}
+
+fn cell(b: &RecordBatch, col: usize, row: usize) -> String {
+    let c = b.column(col);
+    if c.is_null(row) {
+        return "null".into();
+    }
+    let any = c.as_any();
+    if let Some(a) = any.downcast_ref::<Float64Array>() {
+        // Bit for bit.
+        format!("{:016x}", a.value(row).to_bits())
+    } else if let Some(a) = any.downcast_ref::<UInt64Array>() {
+        a.value(row).to_string()
+    } else if let Some(a) = any.downcast_ref::<UInt32Array>() {
+        a.value(row).to_string()
+    } else if let Some(a) = any.downcast_ref::<StringArray>() {
+        format!("{:?}", a.value(row))
+    } else if let Some(a) = any.downcast_ref::<BooleanArray>() {
+        a.value(row).to_string()
+    } else {
+        panic!("unexpected column type {:?}", c.data_type())
+    }
+}
+
+/// Every row of every table under `dir` (all part files, listed or not), as text, in file
+/// order; rows of a case keep their order, cases are ordered by case id.
+fn dataset(dir: &Path) -> BTreeMap<String, Vec<(u64, String)>> {
+    let mut out = BTreeMap::new();
+    for table in TABLES {
+        let mut rows = Vec::new();
+        let mut files: Vec<_> = std::fs::read_dir(dir.join(table))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        for f in files {
+            let name = f.file_name().unwrap().to_str().unwrap().to_owned();
+            assert!(
+                name.ends_with(".parquet"),
+                "{table}: stray file {name} in a finished dataset"
+            );
+            for b in read_parquet(&f).unwrap() {
+                let id = b.column(0).as_any().downcast_ref::<UInt64Array>().unwrap();
+                for r in 0..b.num_rows() {
+                    let line: Vec<String> = (0..b.num_columns()).map(|c| cell(&b, c, r)).collect();
+                    rows.push((id.value(r), line.join(",")));
+                }
+            }
+        }
+        // Stable: the rows of one case stay in their written order.
+        rows.sort_by_key(|r| r.0);
+        out.insert(table.to_owned(), rows);
+    }
+    out
+}
+
+fn case_ids(d: &BTreeMap<String, Vec<(u64, String)>>) -> Vec<u64> {
+    d["cases"].iter().map(|r| r.0).collect()
+}
+
+fn manifest(dir: &Path, name: &str) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join(name)).unwrap()).unwrap()
+}
+
+fn sweep_ok(args: &[&str]) {
+    let out = disperse(args);
+    assert!(
+        out.status.success(),
+        "disperse {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn shards_run_as_separate_processes_equal_one_run_row_for_row() {
+    let dir = scratch("sweep-shards");
+    let spec = write_spec(&dir, "spec.toml", SPEC);
+    let one = dir.join("one");
+    sweep_ok(&["sweep", &spec, "--out", path_str(&one), "--batch-size", "8"]);
+    let sharded = dir.join("sharded");
+    let children: Vec<_> = (0..3)
+        .map(|i| {
+            Command::new(env!("CARGO_BIN_EXE_disperse"))
+                .args([
+                    "sweep",
+                    &spec,
+                    "--out",
+                    path_str(&sharded),
+                    "--batch-size",
+                    "4",
+                ])
+                .args(["--shard", &format!("{i}/3"), "--threads", "1"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for c in children {
+        let out = c.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let (a, b) = (dataset(&one), dataset(&sharded));
+    assert_eq!(case_ids(&a), (0..45).collect::<Vec<u64>>());
+    for table in TABLES {
+        assert!(
+            !a[table].is_empty() || table == "limit_cycles",
+            "{table} is empty"
+        );
+        assert_eq!(
+            a[table], b[table],
+            "table {table} differs between one run and 3 shards"
+        );
+    }
+    for i in 0..3 {
+        let m = manifest(&sharded, &format!("manifest-shard-{i}-of-3.json"));
+        assert_eq!(m["status"], "complete");
+        assert_eq!(m["cases_done"], 15);
+        assert_eq!(m["cases_total"], 45);
+    }
+    let m = manifest(&one, "manifest.json");
+    assert_eq!(m["status"], "complete");
+    assert_eq!(m["cases_done"], 45);
+    // The manifest's part list is the dataset: every file listed, with its size and hash.
+    let mut listed = 0;
+    for p in m["parts"].as_array().unwrap() {
+        for f in p["files"].as_array().unwrap() {
+            let path = one.join(f["path"].as_str().unwrap());
+            let (bytes, sha) = disperse_reports::results::hash_file(&path).unwrap();
+            assert_eq!(bytes, f["bytes"].as_u64().unwrap());
+            assert_eq!(sha, f["sha256"].as_str().unwrap());
+            listed += 1;
+        }
+    }
+    assert_eq!(
+        listed,
+        6 * TABLES.len(),
+        "45 cases in batches of 8 are 6 parts per table"
+    );
+}
+
+/// Starts a sweep, lets it run for `after`, then sends `signal`; returns the exit status.
+fn run_and_signal(
+    spec: &str,
+    out: &Path,
+    resume: bool,
+    after: Duration,
+    signal: i32,
+) -> Option<i32> {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_disperse"));
+    cmd.args(["sweep", spec, "--out", path_str(out), "--batch-size", "5"]);
+    if resume {
+        cmd.arg("--resume");
+    }
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(after);
+    unsafe { libc::kill(child.id() as i32, signal) };
+    child.wait().unwrap().code()
+}
+
+#[test]
+fn killed_and_resumed_runs_equal_an_uninterrupted_run() {
+    let dir = scratch("sweep-resume");
+    let spec = write_spec(&dir, "spec.toml", SPEC);
+    let reference = dir.join("reference");
+    sweep_ok(&[
+        "sweep",
+        &spec,
+        "--out",
+        path_str(&reference),
+        "--batch-size",
+        "5",
+    ]);
+    let expected = dataset(&reference);
+
+    let out = dir.join("killed");
+    // Kill points from before the first batch to late in the run; each resume goes on from
+    // whatever the previous kill left.
+    let mut kills = 0;
+    for (i, ms) in [30u64, 150, 400, 700, 1000, 1500].iter().enumerate() {
+        let code = run_and_signal(
+            &spec,
+            &out,
+            i > 0,
+            Duration::from_millis(*ms),
+            libc::SIGKILL,
+        );
+        if code == Some(0) {
+            break; // finished before the kill
+        }
+        kills += 1;
+    }
+    assert!(
+        kills >= 2,
+        "the sweep finished before it could be killed twice"
+    );
+    sweep_ok(&["sweep", &spec, "--out", path_str(&out), "--resume"]);
+    let m = manifest(&out, "manifest.json");
+    assert_eq!(m["status"], "complete");
+    assert_eq!(m["cases_done"], 45);
+    assert!(m["timings"]["sessions"].as_u64().unwrap() >= 3);
+    let got = dataset(&out);
+    assert_eq!(
+        case_ids(&got),
+        (0..45).collect::<Vec<u64>>(),
+        "no case lost or duplicated"
+    );
+    for table in TABLES {
+        assert_eq!(
+            got[table], expected[table],
+            "table {table} differs after kills and resumes"
+        );
+    }
+    // Resuming a complete run computes nothing and changes nothing.
+    sweep_ok(&["sweep", &spec, "--out", path_str(&out), "--resume"]);
+    assert_eq!(dataset(&out), expected);
+}
+
+#[test]
+fn ctrl_c_stops_after_the_batch_in_flight_and_resumes() {
+    let dir = scratch("sweep-sigint");
+    let spec = write_spec(
+        &dir,
+        "spec.toml",
+        &SPEC.replace("cases = 45", "cases = 400"),
+    );
+    let out = dir.join("out");
+    let child = Command::new(env!("CARGO_BIN_EXE_disperse"))
+        .args([
+            "sweep",
+            &spec,
+            "--out",
+            path_str(&out),
+            "--batch-size",
+            "10",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until some batches are written, then interrupt.
+    let t0 = std::time::Instant::now();
+    loop {
+        let done = std::fs::read(out.join("manifest.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .and_then(|m| m["cases_done"].as_u64())
+            .unwrap_or(0);
+        if done >= 20 {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(120), "no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let status = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&status.stderr);
+    assert_eq!(status.status.code(), Some(130), "{err}");
+    assert!(err.contains("--resume"), "{err}");
+    let m = manifest(&out, "manifest.json");
+    assert_eq!(m["status"], "interrupted");
+    let done = m["cases_done"].as_u64().unwrap();
+    assert!(
+        (20..400).contains(&done) && done % 10 == 0,
+        "{done} cases done"
+    );
+    sweep_ok(&["sweep", &spec, "--out", path_str(&out), "--resume"]);
+    let m = manifest(&out, "manifest.json");
+    assert_eq!(m["status"], "complete");
+    assert_eq!(case_ids(&dataset(&out)), (0..400).collect::<Vec<u64>>());
+}
+
+fn stderr_of(args: &[&str]) -> (Option<i32>, String) {
+    let out = disperse(args);
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn foreign_and_existing_directories_are_refused() {
+    let dir = scratch("sweep-refuse");
+    let spec = write_spec(&dir, "spec.toml", SPEC);
+    let out = dir.join("out");
+    sweep_ok(&["sweep", &spec, "--out", path_str(&out)]);
+    let before = dataset(&out);
+
+    let (code, err) = stderr_of(&["sweep", &spec, "--out", path_str(&out)]);
+    assert_eq!(code, Some(2));
+    assert!(err.contains("pass --resume"), "{err}");
+
+    let other = write_spec(&dir, "other.toml", &SPEC.replace("seed = 7", "seed = 8"));
+    let (code, err) = stderr_of(&["sweep", &other, "--out", path_str(&out), "--resume"]);
+    assert_eq!(code, Some(2));
+    assert!(
+        err.contains("different sweep") && err.contains("spec"),
+        "{err}"
+    );
+
+    let (code, err) = stderr_of(&["sweep", &spec, "--out", path_str(&out), "--shard", "1/2"]);
+    assert_eq!(code, Some(2));
+    assert!(err.contains("same shard count"), "{err}");
+    assert_eq!(dataset(&out), before, "a refused run changed the dataset");
+}
+
+#[test]
+fn bad_specs_name_file_line_and_key_before_any_work() {
+    let dir = scratch("sweep-bad");
+    let cases = [
+        (
+            SPEC.replace("flight.qbar_psf", "flight.qbar_pfs"),
+            "param[1].path",
+            "did you mean `flight.qbar_psf`",
+        ),
+        (
+            SPEC.replace("cases = 45", "cases = 0"),
+            "sweep.cases",
+            "at least 1",
+        ),
+        (
+            SPEC.replace("model = \"rigid\"", "model = \"rigd\""),
+            "analysis.model",
+            "did you mean `rigid`",
+        ),
+        (
+            SPEC.replace("from = 2.0, to = 10.0", "from = 10.0, to = 2.0"),
+            "param[1].range",
+            "",
+        ),
+        (
+            SPEC.replace("seed = 7", "seed = \"seven\""),
+            "sweep.seed",
+            "",
+        ),
+    ];
+    for (i, (text, key, hint)) in cases.iter().enumerate() {
+        let spec = write_spec(&dir, &format!("bad{i}.toml"), text);
+        let out = dir.join(format!("out{i}"));
+        let (code, err) = stderr_of(&["sweep", &spec, "--out", path_str(&out)]);
+        assert_eq!(code, Some(2), "{err}");
+        assert!(
+            err.contains(&format!("bad{i}.toml:")),
+            "no file:line in {err}"
+        );
+        assert!(err.contains(key), "no key {key} in {err}");
+        assert!(err.contains(hint), "no hint {hint} in {err}");
+        assert!(
+            !out.exists(),
+            "the output directory was created for a bad spec"
+        );
+    }
+}
