@@ -15,6 +15,7 @@ use disperse_engine::plant::{build_plant, DelayModel, PlantOptions};
 use disperse_engine::vehicle::{self, Vehicle};
 use serde_json::json;
 
+mod bench;
 mod sweep;
 
 #[derive(Parser)]
@@ -46,6 +47,9 @@ enum Command {
     /// Run a dispersion sweep (or resume one, or one shard of one) into a results directory
     /// of Parquet tables, and print the worst margins, predicted limit cycles and failures.
     Sweep(sweep::SweepArgs),
+    /// Sweep throughput on this machine (cases/s, CPU use, Parquet share, peak RSS) against
+    /// the single-threaded analysis of one case measured in the same run.
+    Bench(bench::BenchArgs),
 }
 
 #[derive(clap::Args)]
@@ -926,6 +930,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Analyze(args) => analyze(&args),
         Command::Df(args) => df(&args),
         Command::Sweep(args) => sweep::sweep(&args),
+        Command::Bench(args) => bench::bench(&args),
     }
 }
 

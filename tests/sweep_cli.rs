@@ -151,7 +151,30 @@ fn shards_run_as_separate_processes_equal_one_run_row_for_row() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
+    // The Slurm array script, run as its three tasks would be.
+    let slurm = dir.join("slurm");
+    for i in 0..3 {
+        let out = Command::new("bash")
+            .arg(common::repo().join("deploy/slurm-sweep.sh"))
+            .args([&spec, path_str(&slurm)])
+            .env("DISPERSE", env!("CARGO_BIN_EXE_disperse"))
+            .env("SLURM_ARRAY_TASK_COUNT", "3")
+            .env("SLURM_ARRAY_TASK_ID", i.to_string())
+            .env("SLURM_CPUS_PER_TASK", "1")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
     let (a, b) = (dataset(&one), dataset(&sharded));
+    assert_eq!(
+        dataset(&slurm),
+        b,
+        "the Slurm tasks wrote the same dataset as the shards"
+    );
     assert_eq!(case_ids(&a), (0..45).collect::<Vec<u64>>());
     for table in TABLES {
         assert!(

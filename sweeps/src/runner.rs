@@ -68,7 +68,12 @@ impl Sweep {
     /// Parses `text` (read from `file`), reads the vehicle it names (a path relative to the
     /// spec's directory, or `builtin:NAME`) and resolves every parameter path.
     pub fn load(file: &str, text: &str) -> Result<Sweep, RunError> {
-        let spec = Spec::parse(file, text)?;
+        Sweep::from_spec(file, text, Spec::parse(file, text)?)
+    }
+
+    /// As [`load`](Self::load), from a spec already parsed from `text` (and possibly changed
+    /// since, e.g. by a benchmark that sets its own case count).
+    pub fn from_spec(file: &str, text: &str, spec: Spec) -> Result<Sweep, RunError> {
         let (vehicle_file, vehicle_text) = match spec.vehicle.strip_prefix("builtin:") {
             Some(name) => (spec.vehicle.clone(), builtin_text(name)?.to_owned()),
             None => {

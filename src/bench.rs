@@ -1,0 +1,221 @@
+//! `disperse bench`: sweep throughput on this machine, against a baseline measured in the
+//! same run (the single-threaded analysis of the nominal case, times the thread count, is
+//! what perfect scaling would give).
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use disperse_sweeps::runner::{DEFAULT_SPEC, DEFAULT_SPEC_NAME};
+use disperse_sweeps::{run, Model, RunOptions, Shard, Silent, Spec, Sweep};
+use serde_json::json;
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Cases per measured sweep (the built-in Shuttle dispersions, first N cases of an LHS of N).
+    #[arg(long, default_value_t = 200)]
+    pub cases: u64,
+    /// Which models to measure.
+    #[arg(long, value_enum, default_value = "both")]
+    pub model: BenchModel,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Without the describing-function check.
+    #[arg(long)]
+    pub no_df: bool,
+    /// Also measure peak RSS of whole sweeps of these sizes (rigid model, no DF check), each
+    /// in its own process, e.g. 1000,100000.
+    #[arg(long, value_delimiter = ',')]
+    pub rss: Vec<u64>,
+    #[arg(long)]
+    pub json: bool,
+    /// Internal: run one sweep of --cases and print its peak RSS (for --rss).
+    #[arg(long, hide = true)]
+    pub rss_child: bool,
+}
+
+#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
+pub enum BenchModel {
+    Full,
+    Rigid,
+    Both,
+}
+
+/// User + system CPU seconds and peak RSS (KiB) of this process so far.
+fn usage() -> (f64, u64) {
+    #[cfg(unix)]
+    unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_SELF, &mut u);
+        let t = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        (t(u.ru_utime) + t(u.ru_stime), u.ru_maxrss as u64)
+    }
+    #[cfg(not(unix))]
+    (0.0, 0)
+}
+
+fn sweep_of(model: Model, cases: u64, df: bool) -> Result<Sweep> {
+    let mut spec = Spec::parse(DEFAULT_SPEC_NAME, DEFAULT_SPEC)?;
+    spec.cases = cases;
+    spec.analysis.model = model;
+    spec.analysis.describing_function = df;
+    Ok(Sweep::from_spec(DEFAULT_SPEC_NAME, DEFAULT_SPEC, spec)?)
+}
+
+fn scratch_dir(tag: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("disperse-bench-{}-{tag}", std::process::id()))
+}
+
+/// One measured sweep: cases/s, CPU use, the Parquet share of wall time.
+fn measure(model: Model, args: &BenchArgs) -> Result<serde_json::Value> {
+    let df = !args.no_df;
+    let sweep = sweep_of(model, args.cases, df)?;
+    // Baseline: the nominal case analysed single-threaded, as the sweep analyses each case.
+    let nominal = sweep.plan.base_vehicle().clone();
+    let design = disperse_engine::control::design(&nominal)?;
+    let opts = sweep.analysis_options(&nominal);
+    let tables = if df {
+        let mix = disperse_engine::plant::mixing(&nominal)?;
+        Some(disperse_engine::limitcycle::rcs_describing(
+            &mix,
+            &nominal.rcs,
+            &Default::default(),
+        )?)
+    } else {
+        None
+    };
+    let reps = if model == Model::Rigid { 50 } else { 10 };
+    let t0 = Instant::now();
+    for _ in 0..reps {
+        disperse_engine::analysis::analyze_case_with_df(&nominal, &design, &opts, tables.as_ref())?;
+    }
+    let single_s = t0.elapsed().as_secs_f64() / reps as f64;
+
+    let out = scratch_dir(model.name());
+    let _ = std::fs::remove_dir_all(&out);
+    let opts = RunOptions {
+        out: out.clone(),
+        shard: Shard::ALL,
+        resume: false,
+        batch_size: 256,
+        threads: args.threads,
+    };
+    let (cpu0, _) = usage();
+    let t0 = Instant::now();
+    let report = run(&sweep, &opts, &AtomicBool::new(false), &Silent)?;
+    let wall = t0.elapsed().as_secs_f64();
+    let (cpu1, _) = usage();
+    let bytes: u64 = report
+        .manifest
+        .parts
+        .iter()
+        .flat_map(|p| &p.files)
+        .map(|f| f.bytes)
+        .sum();
+    std::fs::remove_dir_all(&out).ok();
+    let threads = report.manifest.backend.threads;
+    let rate = report.computed as f64 / wall;
+    let ideal = threads as f64 / single_s;
+    Ok(json!({
+        "model": model.name(),
+        "describing_function": df,
+        "cases": report.computed,
+        "failed": report.manifest.cases_failed,
+        "threads": threads,
+        "wall_s": wall,
+        "cases_per_s": rate,
+        "cpu_percent": 100.0 * (cpu1 - cpu0) / wall,
+        "parquet_write_percent": 100.0 * report.write_s / wall,
+        "bytes_per_case": bytes as f64 / report.computed.max(1) as f64,
+        "baseline_single_thread_ms_per_case": 1e3 * single_s,
+        "baseline_ideal_cases_per_s": ideal,
+        "parallel_efficiency": rate / ideal,
+    }))
+}
+
+fn rss_child(args: &BenchArgs) -> Result<()> {
+    let sweep = sweep_of(Model::Rigid, args.cases, false)?;
+    let out = scratch_dir(&format!("rss-{}", args.cases));
+    let _ = std::fs::remove_dir_all(&out);
+    let opts = RunOptions {
+        out: out.clone(),
+        shard: Shard::ALL,
+        resume: false,
+        batch_size: 256,
+        threads: args.threads,
+    };
+    let t0 = Instant::now();
+    run(&sweep, &opts, &AtomicBool::new(false), &Silent)?;
+    let wall = t0.elapsed().as_secs_f64();
+    std::fs::remove_dir_all(&out).ok();
+    println!(
+        "{}",
+        json!({"cases": args.cases, "peak_rss_kib": usage().1, "wall_s": wall})
+    );
+    Ok(())
+}
+
+pub fn bench(args: &BenchArgs) -> Result<()> {
+    if args.rss_child {
+        return rss_child(args);
+    }
+    let models: &[Model] = match args.model {
+        BenchModel::Full => &[Model::Full],
+        BenchModel::Rigid => &[Model::Rigid],
+        BenchModel::Both => &[Model::Rigid, Model::Full],
+    };
+    let mut rows = Vec::new();
+    for &m in models {
+        let r = measure(m, args)?;
+        if !args.json {
+            println!(
+                "{:<5} {:>6} cases  {:>8.1} cases/s on {} threads ({:.0} % CPU)  baseline {:.2} ms/case single-threaded → ideal {:.1} cases/s, efficiency {:.0} %  Parquet {:.1} % of wall, {:.0} bytes/case",
+                r["model"].as_str().unwrap(),
+                r["cases"],
+                r["cases_per_s"].as_f64().unwrap(),
+                r["threads"],
+                r["cpu_percent"].as_f64().unwrap(),
+                r["baseline_single_thread_ms_per_case"].as_f64().unwrap(),
+                r["baseline_ideal_cases_per_s"].as_f64().unwrap(),
+                100.0 * r["parallel_efficiency"].as_f64().unwrap(),
+                r["parquet_write_percent"].as_f64().unwrap(),
+                r["bytes_per_case"].as_f64().unwrap(),
+            );
+        }
+        rows.push(r);
+    }
+    let mut rss = Vec::new();
+    for &n in &args.rss {
+        let exe = std::env::current_exe()?;
+        let mut cmd = Command::new(exe);
+        cmd.args(["bench", "--rss-child", "--cases", &n.to_string()]);
+        if let Some(t) = args.threads {
+            cmd.args(["--threads", &t.to_string()]);
+        }
+        let out = cmd.output().context("running the RSS measurement")?;
+        anyhow::ensure!(
+            out.status.success(),
+            "RSS measurement of {n} cases failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+        if !args.json {
+            println!(
+                "peak RSS, rigid sweep of {n} cases: {:.1} MiB ({:.1} s)",
+                v["peak_rss_kib"].as_f64().unwrap() / 1024.0,
+                v["wall_s"].as_f64().unwrap()
+            );
+        }
+        rss.push(v);
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({"sweeps": rows, "peak_rss": rss}))?
+        );
+    }
+    Ok(())
+}
