@@ -348,6 +348,65 @@ fn ctrl_c_stops_after_the_batch_in_flight_and_resumes() {
     assert_eq!(case_ids(&dataset(&out)), (0..400).collect::<Vec<u64>>());
 }
 
+#[test]
+fn a_case_outside_the_physical_domain_fails_alone_and_the_sweep_goes_on() {
+    let dir = scratch("sweep-failures");
+    let text = r#"
+[sweep]
+name = "failures"
+vehicle = "builtin:shuttle-entry"
+sampler = "monte-carlo"
+seed = 1
+cases = 24
+
+[analysis]
+model = "rigid"
+describing_function = false
+
+[[param]]
+path = "flight.qbar_psf"
+normal = { mean = 4.0, sigma = 8.0 }
+"#;
+    let spec = write_spec(&dir, "spec.toml", text);
+    let out = dir.join("out");
+    let run = disperse(&["sweep", &spec, "--out", path_str(&out), "--json"]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let d = dataset(&out);
+    let failed: Vec<&(u64, String)> = d["cases"]
+        .iter()
+        .filter(|r| r.1.contains("\"failed\""))
+        .collect();
+    // About 31 % of N(4, 8) is ≤ 0.
+    assert!(
+        !failed.is_empty() && failed.len() < 24,
+        "{} failed",
+        failed.len()
+    );
+    assert_eq!(summary["failed"], failed.len());
+    assert_eq!(
+        manifest(&out, "manifest.json")["cases_failed"],
+        failed.len()
+    );
+    for f in &failed {
+        assert!(
+            f.1.contains("flight.qbar_psf = -") && f.1.contains("is not > 0"),
+            "{}",
+            f.1
+        );
+        assert!(
+            !d["margins"].iter().any(|m| m.0 == f.0),
+            "a failed case has margin rows"
+        );
+    }
+    let ok = 24 - failed.len();
+    assert_eq!(d["margins"].len(), ok * 14);
+}
+
 fn stderr_of(args: &[&str]) -> (Option<i32>, String) {
     let out = disperse(args);
     (

@@ -568,3 +568,69 @@ pub fn apply(vehicle: &mut Vehicle, path: &str, value: f64) -> Result<(), ParamE
     let r = ParamPath::parse(path)?.resolve(vehicle)?;
     r.apply(vehicle, value)
 }
+
+/// The values a parameter can physically take, as the vehicle parser requires them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Domain {
+    /// > 0: masses, moments of inertia, frequencies, bandwidths, dynamic pressure, speeds,
+    /// lengths, areas, scale factors, time constants.
+    Positive,
+    /// ≥ 0: delays, damping ratios, thrust.
+    NonNegative,
+}
+
+impl Domain {
+    pub fn contains(self, x: f64) -> bool {
+        match self {
+            Domain::Positive => x > 0.0,
+            Domain::NonNegative => x >= 0.0,
+        }
+    }
+
+    pub fn describe(self) -> &'static str {
+        match self {
+            Domain::Positive => "> 0",
+            Domain::NonNegative => "≥ 0",
+        }
+    }
+}
+
+/// The physical domain of a parameter path, where it has one (aerodynamic coefficients,
+/// angles and products of inertia take any sign).
+pub fn domain(path: &str) -> Option<Domain> {
+    let key = path.rsplit('.').next().unwrap_or(path);
+    const POSITIVE: [&str; 17] = [
+        "mach",
+        "velocity_ft_s",
+        "qbar_psf",
+        "gravity_ft_s2",
+        "mass_slug",
+        "ixx_slug_ft2",
+        "iyy_slug_ft2",
+        "izz_slug_ft2",
+        "reference_area_ft2",
+        "mean_chord_ft",
+        "span_ft",
+        "frequency_scale",
+        "damping_scale",
+        "frequency_rad_s",
+        "generalised_mass_slug",
+        "bandwidth_hz",
+        "dpf_time_constant_s",
+    ];
+    const NON_NEGATIVE: [&str; 6] = [
+        "delay_s",
+        "alpha_beta_delay_s",
+        "attitude_delay_s",
+        "damping",
+        "jet_thrust_lb",
+        "altitude_ft",
+    ];
+    if POSITIVE.contains(&key) {
+        Some(Domain::Positive)
+    } else if NON_NEGATIVE.contains(&key) {
+        Some(Domain::NonNegative)
+    } else {
+        None
+    }
+}

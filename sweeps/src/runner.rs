@@ -268,6 +268,7 @@ fn analyse_case(
     let t0 = Instant::now();
     let values = sweep.plan.values(k);
     let outcome = catch_unwind(AssertUnwindSafe(|| {
+        sweep.plan.check_values(&values)?;
         let v = sweep.plan.vehicle(k);
         let opts = sweep.analysis_options(&v);
         let tables = match df {

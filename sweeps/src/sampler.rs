@@ -308,6 +308,22 @@ impl Plan {
                     ),
                 ));
             }
+            if let Some(d) = crate::params::domain(p.path.as_str()) {
+                if let Some((lo, hi)) = p.dist.bounds(nom) {
+                    for x in [lo, hi] {
+                        if !d.contains(x) {
+                            return Err(spec.param_error(
+                                i,
+                                format!(
+                                    "`{}` must be {} but the distribution reaches {x}",
+                                    p.path.as_str(),
+                                    d.describe()
+                                ),
+                            ));
+                        }
+                    }
+                }
+            }
             resolved.push(r);
             nominals.push(nom);
         }
@@ -323,6 +339,19 @@ impl Plan {
     /// Number of cases.
     pub fn cases(&self) -> u64 {
         self.sampler.cases()
+    }
+
+    /// The first parameter value of case k outside its physical domain, as an error message
+    /// (only an untruncated normal can draw one: other distributions are checked up front).
+    pub fn check_values(&self, values: &[f64]) -> Result<(), String> {
+        for (p, &x) in self.spec.params.iter().zip(values) {
+            if let Some(d) = crate::params::domain(p.path.as_str()) {
+                if !d.contains(x) {
+                    return Err(format!("{} = {x} is not {}", p.path.as_str(), d.describe()));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// The nominal vehicle the cases are dispersed from.

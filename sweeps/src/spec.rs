@@ -72,6 +72,34 @@ pub enum Dist {
 }
 
 impl Dist {
+    /// The smallest and largest value the distribution can give, for a parameter whose
+    /// nominal is `nominal`; `None` for an untruncated normal.
+    pub fn bounds(&self, nominal: f64) -> Option<(f64, f64)> {
+        let span = |a: f64, b: f64| Some((a.min(b), a.max(b)));
+        match self {
+            Dist::Values(v) => span(
+                v.iter().copied().fold(f64::INFINITY, f64::min),
+                v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            ),
+            Dist::Range { from, to, .. } | Dist::Uniform { from, to } => span(*from, *to),
+            Dist::Scale { from, to, .. } => span(nominal * from, nominal * to),
+            Dist::Normal {
+                moments,
+                truncate_sigma: Some(t),
+            } => {
+                let (mean, sigma) = match *moments {
+                    Moments::Absolute { mean, sigma } => (mean, sigma),
+                    Moments::Relative {
+                        mean_scale,
+                        sigma_scale,
+                    } => (mean_scale * nominal, sigma_scale * nominal.abs()),
+                };
+                span(mean - t * sigma, mean + t * sigma)
+            }
+            Dist::Normal { .. } => None,
+        }
+    }
+
     /// Grid levels of this parameter (`None` for distributions without levels).
     pub fn levels(&self) -> Option<usize> {
         match self {
