@@ -14,6 +14,8 @@ use disperse_engine::plant::{build_plant, DelayModel, PlantOptions};
 use disperse_engine::vehicle::{self, Vehicle};
 use serde_json::json;
 
+mod simulate;
+
 #[derive(Parser)]
 #[command(
     name = "disperse",
@@ -40,6 +42,9 @@ enum Command {
     /// Describing functions of built-in nonlinearities and, with a plant, the limit cycles
     /// they predict (negative feedback, 1 + G(jω)·N(a, ω) = 0).
     Df(DfArgs),
+    /// Simulate the closed loop in time with the real RCS jet logic and pulse-width
+    /// modulators, and measure the oscillation each RCS loop settles into.
+    Simulate(simulate::SimulateArgs),
 }
 
 #[derive(clap::Args)]
@@ -919,6 +924,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Export(args) => export(&args),
         Command::Analyze(args) => analyze(&args),
         Command::Df(args) => df(&args),
+        Command::Simulate(args) => simulate::run(&args),
     }
 }
 

@@ -24,6 +24,7 @@ pub mod margins;
 pub mod modes;
 pub mod plant;
 pub mod riccati;
+pub mod simulate;
 pub mod ss;
 pub mod tf;
 pub mod vehicle;
