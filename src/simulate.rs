@@ -136,6 +136,7 @@ fn summary(
     if args.scenario == ScenarioName::Manoeuvre {
         manoeuvre = json!({
             "roll": tracking(r, "mu_deg", "mu_cmd_deg", 0.05),
+            "roll_controller": tracking(r, "mu_ctrl_deg", "mu_cmd_deg", 0.05),
             "alpha": tracking(r, "alpha_deg", "alpha_cmd_deg", 0.05),
         });
     }

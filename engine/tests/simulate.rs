@@ -140,6 +140,10 @@ fn relay_loop_matches_the_exact_tsypkin_cycle() {
         let o = measure(&t, &y, 30.0, 1e-6);
         assert!(o.sustained, "h={h}: {o:?}");
         let w = o.freq_rad_s.unwrap();
+        eprintln!(
+            "exact ω {w_exact:.6} a {a_exact:.6}; DF ω {w_df:.6} a {a_df:.6}; simulated (h = {h}) ω {w:.6} a {:.6}",
+            o.amplitude
+        );
         // Exact discretisation + in-step switching: errors are O(h²) in the switching time
         // and the sampled peak is within ω²a·h²/8 of the true one.
         assert!(

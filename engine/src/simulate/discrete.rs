@@ -215,8 +215,10 @@ mod tests {
         let d = Mat::from_fn(3, 3, |i, j| if i == j { [-1e4, -1.0, 0.5][i] } else { 0.0 });
         let e = expm(d.as_ref());
         assert!(e[(0, 0)].abs() < 1e-300 || e[(0, 0)] < 1e-100);
-        assert!((e[(1, 1)] - (-1f64).exp()).abs() < 1e-14);
-        assert!((e[(2, 2)] - 0.5f64.exp()).abs() < 1e-14);
+        // Scaling by 2^-11 for the −1e4 entry and squaring back costs the slow entries about
+        // 2^11 rounding errors each.
+        assert!((e[(1, 1)] / (-1f64).exp() - 1.0).abs() < 1e-11);
+        assert!((e[(2, 2)] / 0.5f64.exp() - 1.0).abs() < 1e-11);
     }
 
     #[test]

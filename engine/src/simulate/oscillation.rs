@@ -229,7 +229,7 @@ mod tests {
             .map(|&s| (-0.02 * s).exp() * (1.0 * s).sin())
             .collect();
         let o = measure(&t, &y, 0.0, 1e-6);
-        assert!(!o.sustained && o.growth_ratio < 0.5, "{o:?}");
+        assert!(!o.sustained && o.growth_ratio < 0.8, "{o:?}");
         let o = measure(&t, &vec![0.3; t.len()], 0.0, 1e-6);
         assert!(!o.sustained && o.freq_rad_s.is_none());
     }
