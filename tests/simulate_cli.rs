@@ -47,9 +47,9 @@ fn df_prediction(analysis: &Value, lp: &str) -> (f64, f64) {
 /// time (the other loops linear), replaces the jets' pulse train by its fundamental and the
 /// sampled modulator by a frequency response; the simulated cycle is a dead-band cycle whose
 /// waveform is far from a sine (drift inside the gate, a burst at each peak; its fundamental
-/// is only ≈ 65 % of its peak) and whose period is quantised by the 40 ms PWM frames (cycle
+/// is only ≈ 63 % of its peak) and whose period is quantised by the 40 ms PWM frames (cycle
 /// to cycle it varies between ≈ 9.4 and 11.3 s). Measured on the nominal model: amplitude
-/// 0.0083 (DF 0.00804, +4 %), ω 0.62 rad/s (DF 0.585, +6 %).
+/// 0.00816 (DF 0.00804, +1.5 %), ω 0.614 rad/s (DF 0.585, +4.9 %).
 #[test]
 fn rcs_only_pitch_limit_cycle_confirms_the_describing_function() {
     let analysis = run_json(&["analyze", "--json"]);
@@ -147,7 +147,7 @@ fn manoeuvre_roll_step_and_rcs_activity() {
         "{alpha}"
     );
     // RCS: busy at first, then (nearly) off. The mean number of jets firing after 14 s is
-    // below 5 % of that during the first 14 s (measured ≈ 3 %: a stray pulse when the steady
+    // below 5 % of that during the first 14 s (measured 3.6 %: a stray pulse when the steady
     // pitch demand that trims the α step, ≈ 0.0065, plus ripple touches the 0.008 gate).
     let rcs = &s["rcs_activity"];
     let (all, late) = (

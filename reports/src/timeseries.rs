@@ -348,10 +348,11 @@ mod tests {
         let r = SerializedFileReader::new(File::open(&path).unwrap()).unwrap();
         let md = r.metadata();
         assert_eq!(md.file_metadata().num_rows(), 1000);
-        assert_eq!(
+        // The file records the codec, not the level.
+        assert!(matches!(
             md.row_group(0).column(1).compression(),
-            Compression::ZSTD(ZstdLevel::try_new(3).unwrap())
-        );
+            Compression::ZSTD(_)
+        ));
         let kv = md.file_metadata().key_value_metadata().unwrap();
         assert!(kv
             .iter()
