@@ -17,6 +17,7 @@ use serde_json::json;
 
 mod bench;
 mod sweep;
+mod simulate;
 
 #[derive(Parser)]
 #[command(
@@ -50,6 +51,9 @@ enum Command {
     /// Sweep throughput on this machine (cases/s, CPU use, Parquet share, peak RSS) against
     /// the single-threaded analysis of one case measured in the same run.
     Bench(bench::BenchArgs),
+    /// Simulate the closed loop in time with the real RCS jet logic and pulse-width
+    /// modulators, and measure the oscillation each RCS loop settles into.
+    Simulate(simulate::SimulateArgs),
 }
 
 #[derive(clap::Args)]
@@ -931,6 +935,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Df(args) => df(&args),
         Command::Sweep(args) => sweep::sweep(&args),
         Command::Bench(args) => bench::bench(&args),
+        Command::Simulate(args) => simulate::run(&args),
     }
 }
 

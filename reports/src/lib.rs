@@ -5,3 +5,4 @@ pub mod export;
 pub mod plots;
 pub mod results;
 pub mod summary;
+pub mod timeseries;
