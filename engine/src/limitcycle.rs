@@ -12,8 +12,9 @@
 use faer::c64;
 
 use crate::describing::{
-    find_limit_cycles, jets_in_group, log_spaced, DescribingError, DfTable, JetModel,
-    LimitCycleOptions, LimitCycleResult, PeriodicDfOptions, PulseWidthModulator, RcsAxis,
+    find_limit_cycles, find_limit_cycles_with_scan, jets_in_group, log_spaced, scan_nodes,
+    DescribingError, DfTable, JetModel, LimitCycleOptions, LimitCycleResult, PeriodicDfOptions,
+    PulseWidthModulator, RcsAxis,
 };
 use crate::plant::Mixing;
 use crate::vehicle::RcsLogic;
@@ -138,8 +139,41 @@ pub fn check_loop(
             df_phase_margin_deg: Some(f64::INFINITY),
         });
     };
+    find_limit_cycles(|w| l(w), |a, w| table.interpolate(a, w), &scan_options(df))
+}
+
+/// The search of [`check_loop`].
+fn scan_options(df: &RcsDescribing) -> LimitCycleOptions {
     let mut opts = LimitCycleOptions::new(df.amplitude_range, df.freq_range_rad_s);
     opts.amplitude_points = 1000;
     opts.freq_points = 64;
-    find_limit_cycles(|w| l(w), |a, w| table.interpolate(a, w), &opts)
+    opts
+}
+
+/// N(a, ω) of `axis` at the nodes of [`check_loop`]'s scan grid (`None` for an axis the jets
+/// never fire on), for [`check_loop_with_scan`]: every loop seen through one axis shares it.
+pub fn scan_values(df: &RcsDescribing, axis: usize) -> Result<Option<Vec<c64>>, DescribingError> {
+    let Some(table) = &df.tables[axis] else {
+        return Ok(None);
+    };
+    let (amplitudes, freqs) = scan_nodes(&scan_options(df))?;
+    Ok(Some(table.interpolate_grid(&amplitudes, &freqs)))
+}
+
+/// [`check_loop`] with N at the scan nodes from [`scan_values`] (same result).
+pub fn check_loop_with_scan(
+    df: &RcsDescribing,
+    axis: usize,
+    scan: Option<&[c64]>,
+    l: &mut dyn FnMut(f64) -> c64,
+) -> Result<LimitCycleResult, DescribingError> {
+    match (&df.tables[axis], scan) {
+        (Some(table), Some(scan)) => find_limit_cycles_with_scan(
+            |w| l(w),
+            |a, w| table.interpolate(a, w),
+            scan,
+            &scan_options(df),
+        ),
+        _ => check_loop(df, axis, l),
+    }
 }

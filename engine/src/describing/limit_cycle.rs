@@ -159,9 +159,62 @@ where
     L: FnMut(f64) -> c64,
     N: FnMut(f64, f64) -> c64,
 {
+    find_limit_cycles_impl(loop_tf, df, None, options)
+}
+
+/// The nodes of the scan grid of [`find_limit_cycles`]: its amplitudes and frequencies (the
+/// grid is their product, amplitude-major).
+pub fn scan_nodes(options: &LimitCycleOptions) -> Result<(Vec<f64>, Vec<f64>), DescribingError> {
+    options.validate()?;
+    let s = Solver::new(|_| c64::new(0.0, 0.0), |_, _| c64::new(0.0, 0.0), options);
+    let amplitudes = (0..options.amplitude_points)
+        .map(|i| s.node(i, 0)[0].exp())
+        .collect();
+    let freqs = (0..options.freq_points)
+        .map(|j| s.node(0, j)[1].exp())
+        .collect();
+    Ok((amplitudes, freqs))
+}
+
+/// [`find_limit_cycles`] with the describing function at the scan-grid nodes given:
+/// `scan_df[i·freq_points + j]` must be `df(a_i, ω_j)` at the nodes of [`scan_nodes`] (e.g.
+/// from [`DfTable::interpolate_grid`](super::DfTable::interpolate_grid)); the scan then reads
+/// it instead of calling `df`, so one grid serves every loop seen through the same
+/// nonlinearity. The result is the same as [`find_limit_cycles`]'s.
+pub fn find_limit_cycles_with_scan<L, N>(
+    loop_tf: L,
+    df: N,
+    scan_df: &[c64],
+    options: &LimitCycleOptions,
+) -> Result<LimitCycleResult, DescribingError>
+where
+    L: FnMut(f64) -> c64,
+    N: FnMut(f64, f64) -> c64,
+{
+    let expected = options.amplitude_points * options.freq_points;
+    if scan_df.len() != expected {
+        return Err(DescribingError::DimensionMismatch {
+            what: "scan-grid describing-function values",
+            expected: expected.to_string(),
+            got: scan_df.len().to_string(),
+        });
+    }
+    find_limit_cycles_impl(loop_tf, df, Some(scan_df), options)
+}
+
+fn find_limit_cycles_impl<L, N>(
+    loop_tf: L,
+    df: N,
+    scan_df: Option<&[c64]>,
+    options: &LimitCycleOptions,
+) -> Result<LimitCycleResult, DescribingError>
+where
+    L: FnMut(f64) -> c64,
+    N: FnMut(f64, f64) -> c64,
+{
     options.validate()?;
     let mut solver = Solver::new(loop_tf, df, options);
-    solver.scan();
+    solver.scan(scan_df);
     let cycles = solver.solve_roots();
     if !cycles.is_empty() {
         return Ok(LimitCycleResult {
@@ -172,11 +225,11 @@ where
         });
     }
     let gain = solver
-        .margin(gain_constraint, gain_objective)
+        .margin(gain_constraint, gain_sign, gain_objective)
         .map(|g| -20.0 * g.norm().log10())
         .unwrap_or(f64::INFINITY);
     let phase = solver
-        .margin(phase_constraint, phase_objective)
+        .margin(phase_constraint, phase_sign, phase_objective)
         .map(|g| wrap_pi(g.arg() + PI).to_degrees())
         .unwrap_or(f64::INFINITY);
     Ok(LimitCycleResult {
@@ -202,6 +255,22 @@ fn gain_constraint(g: c64) -> f64 {
     }
 }
 
+/// Sign of [`gain_constraint`] where it is certainly nonzero and far from underflow
+/// (|value| > 1e-100: a product of two such values cannot underflow), else 0.
+fn gain_sign(g: c64) -> i8 {
+    let s = g.re.abs() + g.im.abs();
+    // |Im g|/|g| ≥ |Im g|/(|Re g| + |Im g|) (to rounding).
+    if s.is_finite() && g.im.abs() > 1e-100 * s {
+        if g.im > 0.0 {
+            1
+        } else {
+            -1
+        }
+    } else {
+        0
+    }
+}
+
 fn gain_objective(g: c64) -> f64 {
     if g.re < 0.0 && g.norm() > 0.0 {
         g.norm().ln().abs()
@@ -212,6 +281,19 @@ fn gain_objective(g: c64) -> f64 {
 
 fn phase_constraint(g: c64) -> f64 {
     g.norm() - 1.0
+}
+
+/// Sign of [`phase_constraint`] where |L·N| is clearly away from 1 (by more than the
+/// rounding of |L·N|², so that the sign of |L·N| − 1 is certain), else 0.
+fn phase_sign(g: c64) -> i8 {
+    let m2 = g.re * g.re + g.im * g.im;
+    if m2.is_finite() && m2 > 1.0 + 1e-9 {
+        1
+    } else if m2 < 1.0 - 1e-9 {
+        -1
+    } else {
+        0
+    }
 }
 
 fn phase_objective(g: c64) -> f64 {
@@ -313,17 +395,24 @@ where
         (g.re.is_finite() && g.im.is_finite()).then_some(g)
     }
 
-    fn scan(&mut self) {
+    /// `L·N` at the grid nodes; `N` from `scan_df` where given (see
+    /// [`find_limit_cycles_with_scan`]).
+    fn scan(&mut self, scan_df: Option<&[c64]>) {
         let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
         let mut grid = Vec::with_capacity(na * nw);
+        // A node's frequency depends on its column only.
         let freqs: Vec<f64> = (0..nw).map(|j| self.node(0, j)[1].exp()).collect();
         let l_values: Vec<c64> = freqs.iter().map(|&w| self.loop_tf(w)).collect();
+        let finite = |g: c64| (g.re.is_finite() && g.im.is_finite()).then_some(g);
         for i in 0..na {
-            let a = self.node(i, 0)[0].exp();
-            for (j, &l) in l_values.iter().enumerate() {
-                let w = self.node(i, j)[1].exp();
-                let g = l * (self.n)(a, w);
-                grid.push((g.re.is_finite() && g.im.is_finite()).then_some(g));
+            if let Some(n) = scan_df {
+                let row = &n[i * nw..(i + 1) * nw];
+                grid.extend(l_values.iter().zip(row).map(|(&l, &n)| finite(l * n)));
+            } else {
+                let a = self.node(i, 0)[0].exp();
+                for (&l, &w) in l_values.iter().zip(&freqs) {
+                    grid.push(finite(l * (self.n)(a, w)));
+                }
             }
         }
         self.grid = grid;
@@ -404,26 +493,30 @@ where
         let mut starts: Vec<Point> = Vec::new();
         for i in 0..na - 1 {
             for j in 0..nw - 1 {
-                let corners = [
+                let (Some(g00), Some(g10), Some(g01), Some(g11)) = (
                     self.at(i, j),
                     self.at(i + 1, j),
                     self.at(i, j + 1),
                     self.at(i + 1, j + 1),
-                ];
-                let Some(g) = corners.iter().copied().collect::<Option<Vec<c64>>>() else {
+                ) else {
                     continue;
                 };
                 // Nodes where the DF vanishes (inside a dead zone) have
                 // Im(1 + L·N) = 0 identically; they say nothing about where
                 // Im changes sign and are left out of the test.
-                let f: Vec<c64> = g
-                    .iter()
-                    .filter(|g| g.norm() > 0.0)
-                    .map(|g| 1.0 + g)
-                    .collect();
-                if f.len() < 2 {
+                let mut f = [c64::new(0.0, 0.0); 4];
+                let mut k = 0;
+                for g in [g00, g10, g01, g11] {
+                    // |g| > 0 (g is finite).
+                    if g.re != 0.0 || g.im != 0.0 {
+                        f[k] = 1.0 + g;
+                        k += 1;
+                    }
+                }
+                if k < 2 {
                     continue;
                 }
+                let f = &f[..k];
                 let spans = |part: fn(&c64) -> f64| {
                     let lo = f.iter().map(part).fold(f64::INFINITY, f64::min);
                     let hi = f.iter().map(part).fold(f64::NEG_INFINITY, f64::max);
@@ -438,7 +531,12 @@ where
         for i in 0..na {
             for j in 0..nw {
                 let Some(g) = self.at(i, j) else { continue };
-                let r = (1.0 + g).norm();
+                let z = 1.0 + g;
+                // |z| ≥ max(|Re z|, |Im z|), also in floating point.
+                if z.re.abs() >= NEAR_ZERO || z.im.abs() >= NEAR_ZERO {
+                    continue;
+                }
+                let r = z.norm();
                 if r >= NEAR_ZERO {
                     continue;
                 }
@@ -541,15 +639,33 @@ where
 
     /// Smallest `objective(L·N)` on the curve `constraint(L·N) = 0` in the
     /// region; returns `L·N` at the minimiser.
-    fn margin(&mut self, constraint: fn(c64) -> f64, objective: fn(c64) -> f64) -> Option<c64> {
+    /// `sign` is a cheap, certain sign of `constraint` (0 where not certain), which lets the
+    /// edge scan skip the edges without a crossing before evaluating `constraint`.
+    fn margin(
+        &mut self,
+        constraint: fn(c64) -> f64,
+        sign: fn(c64) -> i8,
+        objective: fn(c64) -> f64,
+    ) -> Option<c64> {
         let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
+        // 2: no value at the node.
+        let signs: Vec<i8> = self.grid.iter().map(|g| g.map_or(2, sign)).collect();
         // Edge crossings with an interpolated objective for ranking.
         // (estimated objective, node, neighbouring node)
         let mut crossings: Vec<(f64, Node, Node)> = Vec::new();
         for i in 0..na {
             for j in 0..nw {
+                let sp = signs[i * nw + j];
+                if sp == 2 {
+                    continue;
+                }
                 for (ii, jj) in [(i + 1, j), (i, j + 1)] {
                     if ii >= na || jj >= nw {
+                        continue;
+                    }
+                    let sq = signs[ii * nw + jj];
+                    // Both constraints certainly of one sign: their product is positive.
+                    if sq == 2 || (sp != 0 && sp == sq) {
                         continue;
                     }
                     let (Some(gp), Some(gq)) = (self.at(i, j), self.at(ii, jj)) else {
@@ -905,6 +1021,32 @@ mod tests {
         assert!((c.amplitude / a0 - 1.0).abs() < 1e-9, "{c:?}");
         assert!(c.stable_cycle);
         assert_eq!(r.df_gain_margin_db, None);
+    }
+
+    #[test]
+    fn precomputed_scan_gives_the_same_result() {
+        // A frequency-dependent tabulated DF, one case with cycles and one without.
+        let nl = DeadZoneRelay::new(1.0, 0.1).unwrap();
+        let amps = log_spaced(1e-3, 10.0, 40).unwrap();
+        let freqs = log_spaced(0.1, 100.0, 9).unwrap();
+        let table = DfTable::tabulate(amps, freqs, |a, w| {
+            Ok(describing_function(&nl, a) * c64::new(1.0, -0.05 * w.ln()))
+        })
+        .unwrap();
+        for k in [10.0, 40.0] {
+            let o = opts();
+            let (a, w) = scan_nodes(&o).unwrap();
+            let scan = table.interpolate_grid(&a, &w);
+            let direct = find_limit_cycles(type1(k), |a, w| table.interpolate(a, w), &o).unwrap();
+            let scanned =
+                find_limit_cycles_with_scan(type1(k), |a, w| table.interpolate(a, w), &scan, &o)
+                    .unwrap();
+            assert_eq!(direct, scanned, "K = {k}");
+        }
+        let o = opts();
+        assert!(
+            find_limit_cycles_with_scan(type1(1.0), |_, _| c64::new(1.0, 0.0), &[], &o).is_err()
+        );
     }
 
     #[test]

@@ -77,7 +77,10 @@ pub use jets::{
     AXIS_COUNT, DEFAULT_ACTIVATION_THRESHOLD, GROUP_COUNT, JET_THRUST_LBF, MAX_JETS_PER_GROUP,
     REAR_GROUP_COUNT,
 };
-pub use limit_cycle::{find_limit_cycles, LimitCycle, LimitCycleOptions, LimitCycleResult};
+pub use limit_cycle::{
+    find_limit_cycles, find_limit_cycles_with_scan, scan_nodes, LimitCycle, LimitCycleOptions,
+    LimitCycleResult,
+};
 pub use nonlinearity::{
     DeadZoneRelay, HysteresisRelay, MultiLevelRelay, Quantizer, Relay, Saturation,
     StaticNonlinearity,

@@ -189,6 +189,47 @@ impl DfTable {
             + at(i, j1) * ((1.0 - s) * t)
             + at(i1, j1) * (s * t)
     }
+
+    /// [`interpolate`](Self::interpolate) at every node of the grid `amplitudes × freqs`,
+    /// amplitude-major (`out[i·freqs.len() + j]` at `(amplitudes[i], freqs[j])`), bitwise equal
+    /// to the pointwise values: the brackets and weights of each axis are found once.
+    pub fn interpolate_grid(&self, amplitudes: &[f64], freqs: &[f64]) -> Vec<c64> {
+        let nw = self.freqs.len();
+        if self.amplitudes.is_empty() || nw == 0 || self.values.len() != self.amplitudes.len() * nw
+        {
+            return vec![c64::new(f64::NAN, f64::NAN); amplitudes.len() * freqs.len()];
+        }
+        let nan = c64::new(f64::NAN, f64::NAN);
+        let cols: Vec<Option<(usize, usize, f64)>> = freqs
+            .iter()
+            .map(|&w| {
+                (!w.is_nan()).then(|| {
+                    let (j, t) = locate(&self.freqs, w);
+                    (j, (j + 1).min(nw - 1), t)
+                })
+            })
+            .collect();
+        let mut out = Vec::with_capacity(amplitudes.len() * freqs.len());
+        for &a in amplitudes {
+            if a.is_nan() {
+                out.extend(std::iter::repeat_n(nan, freqs.len()));
+                continue;
+            }
+            let (i, s) = locate(&self.amplitudes, a);
+            let i1 = (i + 1).min(self.amplitudes.len() - 1);
+            let (r0, r1) = (&self.values[i * nw..], &self.values[i1 * nw..]);
+            out.extend(cols.iter().map(|c| match *c {
+                None => nan,
+                Some((j, j1, t)) => {
+                    r0[j] * ((1.0 - s) * (1.0 - t))
+                        + r1[j] * (s * (1.0 - t))
+                        + r0[j1] * ((1.0 - s) * t)
+                        + r1[j1] * (s * t)
+                }
+            }));
+        }
+        out
+    }
 }
 
 #[cfg(test)]
@@ -218,6 +259,30 @@ mod tests {
         }
         // Clamped outside the grid.
         assert!((table.interpolate(1e-5, 1e4) - f(0.01, 100.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn grid_interpolation_equals_pointwise_bitwise() {
+        let amplitudes = log_spaced(0.01, 10.0, 7).unwrap();
+        let freqs = log_spaced(0.1, 100.0, 5).unwrap();
+        let f = |a: f64, w: f64| c64::new(a.sin() + w.ln() * a, (a * w).cos());
+        let table = DfTable::tabulate(amplitudes, freqs, |a, w| Ok(f(a, w))).unwrap();
+        // Nodes, interior points, both ends and beyond them, and NaN.
+        let amps = [1e-4, 0.01, 0.0333, 0.5, 2.2, 10.0, 30.0, f64::NAN];
+        let ws = [0.01, 0.1, 0.77, 7.7, 99.0, 100.0, 1e3, f64::NAN];
+        let grid = table.interpolate_grid(&amps, &ws);
+        assert_eq!(grid.len(), amps.len() * ws.len());
+        for (i, &a) in amps.iter().enumerate() {
+            for (j, &w) in ws.iter().enumerate() {
+                let (g, p) = (grid[i * ws.len() + j], table.interpolate(a, w));
+                let same =
+                    |x: f64, y: f64| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan());
+                assert!(
+                    same(g.re, p.re) && same(g.im, p.im),
+                    "({a}, {w}): {g} vs {p}"
+                );
+            }
+        }
     }
 
     #[test]
