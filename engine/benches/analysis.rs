@@ -1,8 +1,10 @@
 //! Full nominal analysis of one case (3 closed-loop eigenvalue problems plus all 14
-//! loop-at-a-time margins), single-threaded, on the full flex model and the rigid body.
+//! loop-at-a-time margins), single-threaded, on the full flex model and the rigid body;
+//! `*_with_df` add the describing-function limit-cycle check of the RCS loops (the tables
+//! built once, outside the timing, as a sweep does).
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use disperse_engine::analysis::{analyze_case, AnalysisOptions};
+use disperse_engine::analysis::{analyze_case, analyze_case_with_df, AnalysisOptions};
 use disperse_engine::control::design;
 use disperse_engine::plant::PlantOptions;
 use disperse_engine::vehicle::builtin;
@@ -20,6 +22,9 @@ fn analysis(c: &mut Criterion) {
         flex_filters: false,
         ..AnalysisOptions::default()
     };
+    let mix = disperse_engine::plant::mixing(&v).unwrap();
+    let df =
+        disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
     let mut g = c.benchmark_group("analysis");
     g.sample_size(10);
     g.bench_function("full_flex_case", |b| {
@@ -27,6 +32,12 @@ fn analysis(c: &mut Criterion) {
     });
     g.bench_function("rigid_case", |b| {
         b.iter(|| black_box(analyze_case(black_box(&v), &d, &rigid).unwrap()))
+    });
+    g.bench_function("full_flex_case_with_df", |b| {
+        b.iter(|| black_box(analyze_case_with_df(black_box(&v), &d, &full, Some(&df)).unwrap()))
+    });
+    g.bench_function("rigid_case_with_df", |b| {
+        b.iter(|| black_box(analyze_case_with_df(black_box(&v), &d, &rigid, Some(&df)).unwrap()))
     });
     g.finish();
 }

@@ -8,6 +8,7 @@
 
 use std::cell::RefCell;
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 use faer::{c64, Mat};
 
@@ -246,8 +247,17 @@ pub struct CaseModel {
     plant_resp: BlockResponse,
     ctrl_resp: BlockResponse,
     /// Working memory reused across frequencies (one case is analysed on one thread).
-    scratch: RefCell<(ResponseScratch, ResponseScratch, Mat<c64>, Mat<c64>)>,
+    scratch: RefCell<(
+        ResponseScratch,
+        ResponseScratch,
+        Mat<c64>,
+        Mat<c64>,
+        Mat<c64>,
+    )>,
 }
+
+/// L(jω) of the seven loops, row-major.
+type LoopMatrix = [[c64; 7]; 7];
 
 impl CaseModel {
     pub fn new(
@@ -289,6 +299,7 @@ impl CaseModel {
             ctrl_resp.scratch(),
             Mat::zeros(0, 0),
             Mat::zeros(0, 0),
+            Mat::zeros(7, 7),
         ));
         Ok(CaseModel {
             plant_pade,
@@ -302,12 +313,75 @@ impl CaseModel {
 
     /// L(jω) with every loop open (7×7): −K(jω)·P_m(jω)·M.
     pub fn loop_transfer(&self, w: f64) -> Mat<c64> {
+        let l = self.loop_matrix(w);
+        Mat::from_fn(7, 7, |i, j| l[i][j])
+    }
+
+    /// [`loop_transfer`](Self::loop_transfer) without allocating.
+    fn loop_matrix(&self, w: f64) -> LoopMatrix {
         let mut guard = self.scratch.borrow_mut();
-        let (sp, sk, pm, k) = &mut *guard;
+        let (sp, sk, pm, k, kp) = &mut *guard;
         self.plant_resp.eval_into(w, pm, sp);
         self.ctrl_resp.eval_into(w, k, sk);
-        let l = &*k * &*pm;
-        Mat::from_fn(7, 7, |i, j| -l[(i, j)])
+        // K·P into reused memory (the product `&K * &P` would allocate it).
+        faer::linalg::matmul::matmul(
+            kp.as_mut(),
+            faer::Accum::Replace,
+            k.as_ref(),
+            pm.as_ref(),
+            c64::new(1.0, 0.0),
+            faer::get_global_parallelism(),
+        );
+        let mut l = [[c64::new(0.0, 0.0); 7]; 7];
+        for (i, row) in l.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = -kp[(i, j)];
+            }
+        }
+        l
+    }
+}
+
+/// Hashes the bits of a frequency (keys are `f64::to_bits`, already well spread in their
+/// high bits; a multiplicative mix moves them into the low bits the table uses).
+#[derive(Default)]
+struct FreqHasher(u64);
+
+impl Hasher for FreqHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ u64::from(b)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+    fn write_u64(&mut self, x: u64) {
+        let h = (self.0 ^ x).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        self.0 = h ^ (h >> 29);
+    }
+}
+
+/// L(jω) by frequency, each computed once (shared by every loop and configuration).
+struct LoopCache<'m> {
+    model: &'m CaseModel,
+    index: HashMap<u64, usize, BuildHasherDefault<FreqHasher>>,
+    values: Vec<LoopMatrix>,
+}
+
+impl LoopCache<'_> {
+    /// Loop-at-a-time response of loop `i` with the loops `closed` (not containing `i`)
+    /// closed, at ω = `w`.
+    fn loop_at(&mut self, w: f64, i: usize, closed: &[usize]) -> c64 {
+        let k = match self.index.get(&w.to_bits()) {
+            Some(&k) => k,
+            None => {
+                self.values.push(self.model.loop_matrix(w));
+                self.index.insert(w.to_bits(), self.values.len() - 1);
+                self.values.len() - 1
+            }
+        };
+        schur_loop(&self.values[k], i, closed)
     }
 }
 
@@ -320,8 +394,20 @@ pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
         s[k] = c;
         k += 1;
     }
+    let mut m = [[c64::new(0.0, 0.0); 7]; 7];
+    for (a, row) in m.iter_mut().enumerate() {
+        for (b, v) in row.iter_mut().enumerate() {
+            *v = l[(a, b)];
+        }
+    }
+    schur_loop(&m, i, &s[..k])
+}
+
+/// [`loop_at_a_time`] of loop `i` with the loops `s` (distinct, not `i`) closed.
+fn schur_loop(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
+    let k = s.len();
     if k == 0 {
-        return l[(i, i)];
+        return l[i][i];
     }
     // Solve (I + L_SS) x = L_Si by Gaussian elimination with partial pivoting on the stack
     // (k ≤ 6): this runs for every loop at every frequency.
@@ -329,14 +415,12 @@ pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
     let mut m = [[c64::new(0.0, 0.0); 8]; 7];
     for a in 0..k {
         for b in 0..k {
-            m[a][b] = l[(s[a], s[b])] + if a == b { one } else { c64::new(0.0, 0.0) };
+            m[a][b] = l[s[a]][s[b]] + if a == b { one } else { c64::new(0.0, 0.0) };
         }
-        m[a][k] = l[(s[a], i)];
+        m[a][k] = l[s[a]][i];
     }
     for col in 0..k {
-        let piv = (col..k)
-            .max_by(|&x, &y| m[x][col].norm().total_cmp(&m[y][col].norm()))
-            .unwrap_or(col);
+        let piv = pivot_row(&m, col, k);
         m.swap(col, piv);
         let p = m[col][col];
         for row in col + 1..k {
@@ -357,11 +441,43 @@ pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
         }
         x[row] = acc / m[row][row];
     }
-    let mut acc = l[(i, i)];
+    let mut acc = l[i][i];
     for a in 0..k {
-        acc -= l[(i, s[a])] * x[a];
+        acc -= l[i][s[a]] * x[a];
     }
     acc
+}
+
+/// The row in `col..k` whose entry in column `col` has the largest modulus (the last of
+/// equals), as `max_by` on `norm()` would find it, computing the modulus only where it can
+/// matter: |z| ≥ max(|Re z|, |Im z|) and |z| < 1.4143·max(|Re z|, |Im z|) (faithfully
+/// rounded hypot), so a row whose bound is below the largest max(|Re|, |Im|) cannot win.
+fn pivot_row(m: &[[c64; 8]; 7], col: usize, k: usize) -> usize {
+    let mut inf = [0.0f64; 7];
+    let mut top = 0.0f64;
+    for r in col..k {
+        let z = m[r][col];
+        if !(z.re.is_finite() && z.im.is_finite()) {
+            return (col..k)
+                .max_by(|&x, &y| m[x][col].norm().total_cmp(&m[y][col].norm()))
+                .unwrap_or(col);
+        }
+        inf[r] = z.re.abs().max(z.im.abs());
+        top = top.max(inf[r]);
+    }
+    let mut best = col;
+    let mut best_norm = f64::NEG_INFINITY;
+    for r in col..k {
+        if inf[r] * 1.4143 < top {
+            continue;
+        }
+        let n = m[r][col].norm();
+        if n.total_cmp(&best_norm) != std::cmp::Ordering::Less {
+            best = r;
+            best_norm = n;
+        }
+    }
+    best
 }
 
 /// Lightly damped poles closer than a tenth of their half-power bandwidth (ζω) share one
@@ -440,22 +556,21 @@ pub fn analyze_case_with_df(
             .map(|lo| (lo, opts.w_max_rad_s)),
         ..MarginOptions::default()
     };
-    let cache: RefCell<HashMap<u64, std::rc::Rc<Mat<c64>>>> =
-        RefCell::new(HashMap::with_capacity(grid.len() * 2));
-    let l_at = |w: f64| -> std::rc::Rc<Mat<c64>> {
-        if let Some(l) = cache.borrow().get(&w.to_bits()) {
-            return l.clone();
-        }
-        let l = std::rc::Rc::new(model.loop_transfer(w));
-        cache.borrow_mut().insert(w.to_bits(), l.clone());
-        l
+    let mut cache = LoopCache {
+        model: &model,
+        index: HashMap::with_capacity_and_hasher(grid.len() * 2, Default::default()),
+        values: Vec::with_capacity(grid.len() * 2),
     };
     let mut loops = Vec::with_capacity(14);
     for cfg in CONFIGS {
         let closed = cfg.loops();
         for &lp in &closed {
-            let others: Vec<LoopId> = closed.iter().copied().filter(|&c| c != lp).collect();
-            let mut f = |w: f64| loop_at_a_time(&l_at(w), lp, &others);
+            let others: Vec<usize> = closed
+                .iter()
+                .map(|c| c.index())
+                .filter(|&c| c != lp.index())
+                .collect();
+            let mut f = |w: f64| cache.loop_at(w, lp.index(), &others);
             let margins = loop_margins(&mut f, &grid, &mopts);
             let response = opts
                 .keep_responses
@@ -470,13 +585,23 @@ pub fn analyze_case_with_df(
     }
     let mut limit_cycles = Vec::new();
     if let Some(df) = df {
+        // N at the scan nodes, per axis, shared by both configurations.
+        let mut scans: [Option<Option<Vec<c64>>>; 4] = [None, None, None, None];
         for cfg in [Config::RcsOnly, Config::Blended] {
             let closed = cfg.loops();
             for &lp in closed.iter().filter(|l| l.is_rcs()) {
-                let others: Vec<LoopId> = closed.iter().copied().filter(|&c| c != lp).collect();
-                let mut f = |w: f64| loop_at_a_time(&l_at(w), lp, &others);
+                let others: Vec<usize> = closed
+                    .iter()
+                    .map(|c| c.index())
+                    .filter(|&c| c != lp.index())
+                    .collect();
+                let mut f = |w: f64| cache.loop_at(w, lp.index(), &others);
                 let axis = lp.index();
-                let result = crate::limitcycle::check_loop(df, axis, &mut f)?;
+                if scans[axis].is_none() {
+                    scans[axis] = Some(crate::limitcycle::scan_values(df, axis)?);
+                }
+                let scan = scans[axis].as_ref().and_then(|s| s.as_deref());
+                let result = crate::limitcycle::check_loop_with_scan(df, axis, scan, &mut f)?;
                 limit_cycles.push(LimitCycleRow {
                     config: cfg,
                     lp,
@@ -486,7 +611,7 @@ pub fn analyze_case_with_df(
             }
         }
     }
-    let frequency_points = cache.borrow().len();
+    let frequency_points = cache.values.len();
     Ok(CaseAnalysis {
         eigen,
         loops,
