@@ -247,14 +247,17 @@ pub struct CaseModel {
     plant_resp: BlockResponse,
     ctrl_resp: BlockResponse,
     /// Working memory reused across frequencies (one case is analysed on one thread).
-    scratch: RefCell<(
-        ResponseScratch,
-        ResponseScratch,
-        Mat<c64>,
-        Mat<c64>,
-        Mat<c64>,
-    )>,
+    scratch: RefCell<Scratch>,
 }
+
+/// Plant and controller response scratch, P_m(jω)·M, K(jω) and K·P_m(jω)·M.
+type Scratch = (
+    ResponseScratch,
+    ResponseScratch,
+    Mat<c64>,
+    Mat<c64>,
+    Mat<c64>,
+);
 
 /// L(jω) of the seven loops, row-major.
 type LoopMatrix = [[c64; 7]; 7];
