@@ -16,8 +16,8 @@ use disperse_engine::vehicle::{self, Vehicle};
 use serde_json::json;
 
 mod bench;
-mod sweep;
 mod simulate;
+mod sweep;
 
 #[derive(Parser)]
 #[command(
