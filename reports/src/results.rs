@@ -28,6 +28,7 @@ use disperse_engine::margins::CrossoverKind;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use sha2::{Digest, Sha256};
 
@@ -411,39 +412,37 @@ fn writer_properties() -> WriterProperties {
         .build()
 }
 
-/// Writes `batch` to `dir/rel` atomically: a temporary file in the same directory, fsync,
-/// rename, fsync of the directory.
+/// `batch` as a Parquet file in memory (zstd, page statistics), `metadata` as the file's
+/// key–value pairs.
+pub fn encode_parquet(batch: &RecordBatch, metadata: &[(String, String)]) -> io::Result<Vec<u8>> {
+    let mut props = writer_properties().into_builder();
+    if !metadata.is_empty() {
+        props = props.set_key_value_metadata(Some(
+            metadata
+                .iter()
+                .map(|(k, v)| KeyValue::new(k.clone(), v.clone()))
+                .collect(),
+        ));
+    }
+    let mut w = ArrowWriter::try_new(Vec::new(), batch.schema(), Some(props.build()))
+        .map_err(io::Error::other)?;
+    w.write(batch).map_err(io::Error::other)?;
+    w.into_inner().map_err(io::Error::other)
+}
+
+/// Writes `batch` to `dir/rel` atomically (see [`write_atomic`]) and describes the part.
 pub fn write_parquet_atomic(dir: &Path, rel: &str, batch: &RecordBatch) -> io::Result<PartFile> {
     let path = dir.join(rel);
     let parent = path.parent().expect("part paths have a directory");
     fs::create_dir_all(parent)?;
-    let tmp = tmp_name(&path);
-    let result = (|| {
-        let file = File::create(&tmp)?;
-        let mut w = ArrowWriter::try_new(file, batch.schema(), Some(writer_properties()))
-            .map_err(io::Error::other)?;
-        w.write(batch).map_err(io::Error::other)?;
-        let file = w.into_inner().map_err(io::Error::other)?;
-        file.sync_all()?;
-        Ok::<_, io::Error>(())
-    })();
-    if let Err(e) = result {
-        let _ = fs::remove_file(&tmp);
-        return Err(io::Error::new(
-            e.kind(),
-            format!("writing {}: {e}", tmp.display()),
-        ));
-    }
-    fs::rename(&tmp, &path)
-        .map_err(|e| io::Error::new(e.kind(), format!("renaming to {}: {e}", path.display())))?;
-    sync_dir(parent)?;
-    let (bytes, sha256) = hash_file(&path)?;
+    let bytes = encode_parquet(batch, &[])?;
+    write_atomic(&path, &bytes)?;
     Ok(PartFile {
         table: rel.split('/').next().unwrap_or_default().to_owned(),
         path: rel.to_owned(),
-        bytes,
+        bytes: bytes.len() as u64,
         rows: batch.num_rows() as u64,
-        sha256,
+        sha256: sha256_hex(&bytes),
     })
 }
 

@@ -1,21 +1,16 @@
 //! Time histories: a Parquet table (one float64 column per signal, zstd) and a small SVG
 //! time-history plot.
 //!
-//! The Parquet file is written under a temporary name in the target's directory, synced, and
-//! renamed over the target, so a reader never sees a half-written file.
+//! The Parquet file is encoded in memory and written with `results::write_atomic` (temporary
+//! name, fsync, rename, fsync of the directory), so a reader never sees a half-written file.
 
 use std::fmt::Write as _;
-use std::fs::File;
 use std::io;
 use std::path::Path;
 use std::sync::Arc;
 
 use arrow_array::{ArrayRef, Float64Array, RecordBatch};
 use arrow_schema::{DataType, Field, Schema};
-use parquet::arrow::ArrowWriter;
-use parquet::basic::{Compression, ZstdLevel};
-use parquet::file::metadata::KeyValue;
-use parquet::file::properties::WriterProperties;
 
 /// Why a time history could not be written.
 #[derive(Debug)]
@@ -79,48 +74,9 @@ pub fn write_parquet(
         .iter()
         .map(|c| Arc::new(Float64Array::from(c.clone())) as ArrayRef)
         .collect();
-    let batch = RecordBatch::try_new(schema.clone(), arrays).map_err(pq)?;
-    let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).map_err(pq)?))
-        .set_key_value_metadata(Some(
-            metadata
-                .iter()
-                .map(|(k, v)| KeyValue::new(k.clone(), v.clone()))
-                .collect(),
-        ))
-        .build();
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty());
-    let file_name = path
-        .file_name()
-        .ok_or_else(|| TimeseriesError::Shape(format!("{} is not a file path", path.display())))?;
-    let tmp_name = format!(
-        ".{}.tmp-{}",
-        file_name.to_string_lossy(),
-        std::process::id()
-    );
-    let tmp = match dir {
-        Some(d) => d.join(&tmp_name),
-        None => Path::new(&tmp_name).to_path_buf(),
-    };
-    let result = (|| {
-        let file = File::create(&tmp)?;
-        let mut w = ArrowWriter::try_new(file, schema, Some(props)).map_err(pq)?;
-        w.write(&batch).map_err(pq)?;
-        let file = w.into_inner().map_err(pq)?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)?;
-        if let Some(d) = dir {
-            // Make the rename itself durable; not every platform can open a directory.
-            if let Ok(df) = File::open(d) {
-                let _ = df.sync_all();
-            }
-        }
-        Ok(())
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    let batch = RecordBatch::try_new(schema, arrays).map_err(pq)?;
+    crate::results::write_atomic(path, &crate::results::encode_parquet(&batch, metadata)?)?;
+    Ok(())
 }
 
 /// One curve of a time-history plot.
