@@ -448,11 +448,19 @@ pub fn write_parquet_atomic(dir: &Path, rel: &str, batch: &RecordBatch) -> io::R
 
 /// Writes `text` to `path` atomically (temporary name, fsync, rename, fsync of the directory).
 pub fn write_atomic(path: &Path, text: &[u8]) -> io::Result<()> {
+    write_atomic_with(path, |f| f.write_all(text))
+}
+
+/// As [`write_atomic`], with the content streamed by `write` (nothing held in memory).
+pub fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&mut io::BufWriter<File>) -> io::Result<()>,
+) -> io::Result<()> {
     let tmp = tmp_name(path);
     let write = || -> io::Result<()> {
-        let mut f = File::create(&tmp)?;
-        f.write_all(text)?;
-        f.sync_all()
+        let mut f = io::BufWriter::new(File::create(&tmp)?);
+        write(&mut f)?;
+        f.into_inner().map_err(|e| e.into_error())?.sync_all()
     };
     if let Err(e) = write() {
         let _ = fs::remove_file(&tmp);

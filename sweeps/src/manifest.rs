@@ -7,7 +7,7 @@
 //! file. The directory is the dataset: every table is `OUT/TABLE/*.parquet`.
 
 use std::fs;
-use std::io;
+use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -195,9 +195,10 @@ pub fn read(path: &Path) -> io::Result<Manifest> {
     Ok(m)
 }
 
-/// Writes a manifest atomically.
+/// Writes a manifest atomically, streamed (a manifest grows with the number of parts).
 pub fn write(path: &Path, m: &Manifest) -> io::Result<()> {
-    let mut text = serde_json::to_vec_pretty(m).map_err(io::Error::other)?;
-    text.push(b'\n');
-    disperse_reports::results::write_atomic(path, &text)
+    disperse_reports::results::write_atomic_with(path, |f| {
+        serde_json::to_writer_pretty(&mut *f, m).map_err(io::Error::other)?;
+        f.write_all(b"\n")
+    })
 }
