@@ -284,7 +284,9 @@ pub fn time_history_svg(title: &str, y_label: &str, time_s: &[f64], curves: &[Cu
 #[cfg(test)]
 mod tests {
     use super::*;
+    use parquet::basic::Compression;
     use parquet::file::reader::{FileReader, SerializedFileReader};
+    use std::fs::File;
 
     #[test]
     fn parquet_round_trip_with_zstd_and_metadata() {
