@@ -2,7 +2,6 @@
 //! same run (the single-threaded analysis of the nominal case, times the thread count, is
 //! what perfect scaling would give).
 
-use std::path::PathBuf;
 use std::process::Command;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -65,8 +64,17 @@ fn sweep_of(model: Model, cases: u64, df: bool) -> Result<Sweep> {
     Ok(Sweep::from_spec(DEFAULT_SPEC_NAME, DEFAULT_SPEC, spec)?)
 }
 
-fn scratch_dir(tag: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("disperse-bench-{}-{tag}", std::process::id()))
+/// A whole-sweep run into an empty scratch directory.
+fn fresh_run(tag: &str, threads: Option<usize>) -> RunOptions {
+    let out = std::env::temp_dir().join(format!("disperse-bench-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    RunOptions {
+        out,
+        shard: Shard::ALL,
+        resume: false,
+        batch_size: 256,
+        threads,
+    }
 }
 
 /// One measured sweep: cases/s, CPU use, the Parquet share of wall time.
@@ -78,12 +86,7 @@ fn measure(model: Model, args: &BenchArgs) -> Result<serde_json::Value> {
     let design = disperse_engine::control::design(&nominal)?;
     let opts = sweep.analysis_options(&nominal);
     let tables = if df {
-        let mix = disperse_engine::plant::mixing(&nominal)?;
-        Some(disperse_engine::limitcycle::rcs_describing(
-            &mix,
-            &nominal.rcs,
-            &Default::default(),
-        )?)
+        Some(disperse_sweeps::runner::describing_tables(&nominal).map_err(anyhow::Error::msg)?)
     } else {
         None
     };
@@ -94,15 +97,7 @@ fn measure(model: Model, args: &BenchArgs) -> Result<serde_json::Value> {
     }
     let single_s = t0.elapsed().as_secs_f64() / reps as f64;
 
-    let out = scratch_dir(model.name());
-    let _ = std::fs::remove_dir_all(&out);
-    let opts = RunOptions {
-        out: out.clone(),
-        shard: Shard::ALL,
-        resume: false,
-        batch_size: 256,
-        threads: args.threads,
-    };
+    let opts = fresh_run(model.name(), args.threads);
     let (cpu0, _) = usage();
     let t0 = Instant::now();
     let report = run(&sweep, &opts, &AtomicBool::new(false), &Silent)?;
@@ -115,7 +110,7 @@ fn measure(model: Model, args: &BenchArgs) -> Result<serde_json::Value> {
         .flat_map(|p| &p.files)
         .map(|f| f.bytes)
         .sum();
-    std::fs::remove_dir_all(&out).ok();
+    std::fs::remove_dir_all(&opts.out).ok();
     let threads = report.manifest.backend.threads;
     let rate = report.computed as f64 / wall;
     let ideal = threads as f64 / single_s;
@@ -138,19 +133,11 @@ fn measure(model: Model, args: &BenchArgs) -> Result<serde_json::Value> {
 
 fn rss_child(args: &BenchArgs) -> Result<()> {
     let sweep = sweep_of(Model::Rigid, args.cases, false)?;
-    let out = scratch_dir(&format!("rss-{}", args.cases));
-    let _ = std::fs::remove_dir_all(&out);
-    let opts = RunOptions {
-        out: out.clone(),
-        shard: Shard::ALL,
-        resume: false,
-        batch_size: 256,
-        threads: args.threads,
-    };
+    let opts = fresh_run(&format!("rss-{}", args.cases), args.threads);
     let t0 = Instant::now();
     run(&sweep, &opts, &AtomicBool::new(false), &Silent)?;
     let wall = t0.elapsed().as_secs_f64();
-    std::fs::remove_dir_all(&out).ok();
+    std::fs::remove_dir_all(&opts.out).ok();
     println!(
         "{}",
         json!({"cases": args.cases, "peak_rss_kib": usage().1, "wall_s": wall})

@@ -227,7 +227,9 @@ fn jet_logic_key(v: &Vehicle) -> Result<Vec<u64>, String> {
     Ok(key)
 }
 
-fn build_df(v: &Vehicle) -> Result<RcsDescribing, String> {
+/// The describing-function tables of a vehicle's RCS axes (its jet mixing and modulators), as
+/// a sweep builds them.
+pub fn describing_tables(v: &Vehicle) -> Result<RcsDescribing, String> {
     let mix = mixing(v).map_err(|e| e.to_string())?;
     rcs_describing(&mix, &v.rcs, &Default::default()).map_err(|e| e.to_string())
 }
@@ -236,7 +238,7 @@ impl DfTables {
     fn new(nominal: &Vehicle) -> Result<DfTables, String> {
         Ok(DfTables {
             nominal_key: jet_logic_key(nominal)?,
-            nominal: Arc::new(build_df(nominal)?),
+            nominal: Arc::new(describing_tables(nominal)?),
             other: Mutex::new(HashMap::new()),
         })
     }
@@ -249,7 +251,7 @@ impl DfTables {
         if let Some(t) = self.other.lock().expect("not poisoned").get(&key) {
             return Ok(t.clone());
         }
-        let t = Arc::new(build_df(v)?);
+        let t = Arc::new(describing_tables(v)?);
         let mut other = self.other.lock().expect("not poisoned");
         if other.len() < DF_CACHE_ENTRIES {
             other.insert(key, t.clone());
