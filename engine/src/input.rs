@@ -391,6 +391,30 @@ impl<'d> Tbl<'d> {
         }
     }
 
+    /// An optional list of strings; a single string is a list of one.
+    pub fn opt_str_list(&self, key: &str) -> Result<Option<Vec<&'d str>>, InputError> {
+        let Some(item) = self.get(key) else {
+            return Ok(None);
+        };
+        if let Some(s) = item.as_str() {
+            return Ok(Some(vec![s]));
+        }
+        let Some(arr) = item.as_array() else {
+            return Err(self.wrong(key, item, "a string or an array of strings"));
+        };
+        arr.iter()
+            .map(|v| {
+                v.as_str().ok_or_else(|| {
+                    self.error(
+                        key,
+                        "expected an array of strings, found an element that is not a string",
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map(Some)
+    }
+
     /// A string that must be one of `choices`, with a default.
     pub fn choice_or(
         &self,

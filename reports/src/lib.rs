@@ -1,7 +1,9 @@
 //! Everything disperse writes for other tools to read: model exports (JSON, NPZ), the Parquet
 //! results dataset of a sweep (schema, writer, reader; `reports/SCHEMA.md`) and SVG plots.
 
+pub mod dataset;
 pub mod export;
+pub mod manifest;
 pub mod plots;
 pub mod results;
 pub mod summary;

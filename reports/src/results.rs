@@ -55,7 +55,7 @@ pub struct CaseRecord {
 }
 
 /// One Parquet file written.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct PartFile {
     pub table: String,
     /// Relative to the dataset directory, with `/` separators.

@@ -515,7 +515,7 @@ pub fn run(
                     let mut files = Vec::with_capacity(results::TABLES.len());
                     for (table, rb) in results::record_batches(&params, &records) {
                         let rel = manifest::part_path(&table, shard, b);
-                        files.push(results::write_parquet_atomic(&out, &rel, &rb)?.into());
+                        files.push(results::write_parquet_atomic(&out, &rel, &rb)?);
                     }
                     Ok(files)
                 })();
