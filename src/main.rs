@@ -16,6 +16,7 @@ use disperse_engine::vehicle::{self, Vehicle};
 use serde_json::json;
 
 mod bench;
+mod gate;
 mod simulate;
 mod sweep;
 
@@ -54,6 +55,9 @@ enum Command {
     /// Simulate the closed loop in time with the real RCS jet logic and pulse-width
     /// modulators, and measure the oscillation each RCS loop settles into.
     Simulate(simulate::SimulateArgs),
+    /// Judge a results directory against margin thresholds (exit 0 pass, 1 fail, 2 unusable
+    /// input), optionally against a baseline run; JUnit XML and Markdown for CI.
+    Gate(gate::GateArgs),
 }
 
 #[derive(clap::Args)]
@@ -936,6 +940,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sweep(args) => sweep::sweep(&args),
         Command::Bench(args) => bench::bench(&args),
         Command::Simulate(args) => simulate::run(&args),
+        Command::Gate(args) => gate::run(&args),
     }
 }
 
@@ -953,6 +958,9 @@ fn main() -> ExitCode {
             if let Some(i) = e.downcast_ref::<sweep::Interrupted>() {
                 eprintln!("disperse: {i}");
                 return ExitCode::from(130);
+            }
+            if e.downcast_ref::<gate::GateFailed>().is_some() {
+                return ExitCode::from(1);
             }
             if let Some(bad) = e.downcast_ref::<BadInput>() {
                 eprintln!("disperse: error: {bad}");

@@ -48,8 +48,9 @@ fn err(path: impl Into<PathBuf>, message: impl Into<String>) -> DatasetError {
 #[derive(Debug, Clone)]
 pub struct TablePart {
     pub file: PartFile,
-    /// The manifest that lists it.
+    /// The manifest that lists it, and its shard index.
     pub manifest: PathBuf,
+    pub shard: u64,
     pub first_case: u64,
     pub last_case: u64,
 }
@@ -183,6 +184,7 @@ impl Dataset {
                     parts.entry(f.table.clone()).or_default().push(TablePart {
                         file: f.clone(),
                         manifest: path.clone(),
+                        shard: m.shard.index,
                         first_case: p.first_case,
                         last_case: p.last_case,
                     });
@@ -261,18 +263,25 @@ impl Dataset {
         self.parts.get(table).map(Vec::as_slice).unwrap_or(&[])
     }
 
+    /// The part of `table` that holds case `k`, if one is listed.
+    pub fn part_of_case(&self, table: &str, k: u64) -> Option<&TablePart> {
+        let shard = k % self.shard_count;
+        self.parts(table)
+            .iter()
+            .find(|p| p.shard == shard && p.first_case <= k && k <= p.last_case)
+    }
+
     /// The column layout `table` must have.
     pub fn schema(&self, table: &str) -> SchemaRef {
         results::schema(table, &self.params)
     }
 
-    /// Reads one part after checking it against its manifest entry; `columns` projects (all
-    /// columns when `None`). The whole file is read once: hashed, then decoded from memory.
-    pub fn read_part(
+    /// Reads one part whole and checks it against its manifest entry (length, SHA-256, column
+    /// layout, row count) from its footer, decoding no data page.
+    fn open_part(
         &self,
         part: &TablePart,
-        columns: Option<&[&str]>,
-    ) -> Result<Vec<RecordBatch>, DatasetError> {
+    ) -> Result<ParquetRecordBatchReaderBuilder<bytes::Bytes>, DatasetError> {
         let path = self.dir.join(&part.file.path);
         let bytes =
             fs::read(&path).map_err(|e| err(&path, format!("listed part cannot be read: {e}")))?;
@@ -298,19 +307,16 @@ impl Dataset {
                 ),
             ));
         }
-        let bad =
-            |e: parquet::errors::ParquetError| err(&path, format!("not readable as Parquet: {e}"));
-        let builder =
-            ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes)).map_err(bad)?;
+        let builder = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes))
+            .map_err(|e| err(&path, format!("not readable as Parquet: {e}")))?;
         let expected = self.schema(&part.file.table);
-        let found = builder.schema();
         let layout = |s: &arrow_schema::Schema| -> Vec<(String, arrow_schema::DataType)> {
             s.fields()
                 .iter()
                 .map(|f| (f.name().clone(), f.data_type().clone()))
                 .collect()
         };
-        if layout(found) != layout(&expected) {
+        if layout(builder.schema()) != layout(&expected) {
             return Err(err(
                 &path,
                 format!(
@@ -330,9 +336,37 @@ impl Dataset {
                 ),
             ));
         }
+        Ok(builder)
+    }
+
+    /// Reads one part after checking it (see [`Dataset::open_part`]); `columns` projects (all
+    /// columns when `None`). The file is read once: hashed, then decoded from memory.
+    pub fn read_part(
+        &self,
+        part: &TablePart,
+        columns: Option<&[&str]>,
+    ) -> Result<Vec<RecordBatch>, DatasetError> {
+        let path = self.dir.join(&part.file.path);
+        let builder = self.open_part(part)?;
+        let bad =
+            |e: parquet::errors::ParquetError| err(&path, format!("not readable as Parquet: {e}"));
         let builder = match columns {
             Some(cols) => {
-                let mask = ProjectionMask::columns(builder.parquet_schema(), cols.iter().copied());
+                // By root index: column names such as `flight.qbar_psf` contain the dot that
+                // Parquet's path-based projection would read as nesting.
+                let expected = self.schema(&part.file.table);
+                let roots = cols
+                    .iter()
+                    .map(|c| {
+                        expected.index_of(c).map_err(|_| {
+                            err(
+                                &path,
+                                format!("table `{}` has no column `{c}`", part.file.table),
+                            )
+                        })
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
                 builder.with_projection(mask)
             }
             None => builder,
@@ -359,12 +393,12 @@ impl Dataset {
         Ok(())
     }
 
-    /// Checks every listed part of every table (length, hash, layout, rows) without keeping
+    /// Checks every listed part of `tables` (length, hash, layout, rows) without decoding
     /// their rows.
-    pub fn verify(&self) -> Result<(), DatasetError> {
-        for t in TABLES {
+    pub fn verify(&self, tables: &[&str]) -> Result<(), DatasetError> {
+        for t in tables {
             for part in self.parts(t) {
-                self.read_part(part, Some(&["case_id"]))?;
+                self.open_part(part)?;
             }
         }
         Ok(())

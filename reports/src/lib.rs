@@ -3,6 +3,7 @@
 
 pub mod dataset;
 pub mod export;
+pub mod gate;
 pub mod manifest;
 pub mod plots;
 pub mod results;
