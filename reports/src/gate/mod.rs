@@ -10,13 +10,12 @@
 pub mod output;
 pub mod thresholds;
 
-use std::collections::{BTreeMap, HashMap};
-
 use arrow_array::{
     Array, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
 };
 
 use crate::dataset::{Dataset, DatasetError};
+use disperse_engine::control::{ALL_LOOPS, CONFIGS};
 pub use thresholds::{Bound, Metric, Null, Rule, Statistic, Table, Thresholds, METRICS};
 
 /// Worst cases listed per failed rule.
@@ -28,8 +27,9 @@ pub struct CaseValue {
     pub case_id: u64,
     /// 1.0/0.0 for flags; `None` when the metric was not computed.
     pub value: Option<f64>,
-    pub config: String,
-    pub lp: String,
+    pub config: &'static str,
+    /// Empty for a closed-loop (per-configuration) metric.
+    pub lp: &'static str,
 }
 
 /// The outcome of one rule.
@@ -282,10 +282,7 @@ pub fn evaluate(ds: &Dataset, t: &Thresholds) -> Result<GateOutcome, GateError> 
 }
 
 fn scan_cases(ds: &Dataset, t: &Thresholds, accs: &mut [Acc]) -> Result<CaseScan, GateError> {
-    let configs: Vec<&str> = disperse_engine::control::CONFIGS
-        .iter()
-        .map(|c| c.name())
-        .collect();
+    let configs: Vec<&'static str> = CONFIGS.iter().map(|c| c.name()).collect();
     let mut seen = vec![0u64; ds.cases_total.div_ceil(64) as usize];
     let mut scan = CaseScan {
         ok: 0,
@@ -301,14 +298,15 @@ fn scan_cases(ds: &Dataset, t: &Thresholds, accs: &mut [Acc]) -> Result<CaseScan
         let id = column::<UInt64Array>(b, "case_id", &path)?;
         let status = column::<StringArray>(b, "status", &path)?;
         let error = column::<StringArray>(b, "error", &path)?;
-        let mut cols: HashMap<String, Vec<Option<f64>>> = HashMap::new();
+        // Per rule, the columns of its configurations, read once per batch.
+        let mut cols: Vec<Vec<(&'static str, Vec<Option<f64>>)>> = Vec::new();
         for &r in &rules {
-            for c in &configs {
+            let mut per_config = Vec::new();
+            for c in configs.iter().copied().filter(|c| t.rules[r].scopes(c, "")) {
                 let name = format!("{c}_{}", t.rules[r].metric.column);
-                if t.rules[r].scopes(c, "") && !cols.contains_key(&name) {
-                    cols.insert(name.clone(), numbers(b, &name, &path)?);
-                }
+                per_config.push((c, numbers(b, &name, &path)?));
             }
+            cols.push(per_config);
         }
         for i in 0..b.num_rows() {
             let k = id.value(i);
@@ -343,19 +341,15 @@ fn scan_cases(ds: &Dataset, t: &Thresholds, accs: &mut [Acc]) -> Result<CaseScan
                 continue;
             }
             scan.ok += 1;
-            for &r in &rules {
+            for (j, &r) in rules.iter().enumerate() {
                 let rule = &t.rules[r];
                 let mut worst: Option<CaseValue> = None;
-                for c in configs.iter().filter(|c| rule.scopes(c, "")) {
-                    let v = judge(
-                        &rule.metric,
-                        cols[&format!("{c}_{}", rule.metric.column)][i],
-                    );
+                for (c, values) in &cols[j] {
                     let cv = CaseValue {
                         case_id: k,
-                        value: v,
-                        config: (*c).to_owned(),
-                        lp: String::new(),
+                        value: judge(&rule.metric, values[i]),
+                        config: c,
+                        lp: "",
                     };
                     keep_worse(rule, &mut worst, cv);
                 }
@@ -384,45 +378,78 @@ fn scan_loops(
             cols.push(t.rules[r].metric.column);
         }
     }
-    let name = table.name();
-    for part in ds.parts(name) {
-        // A case's rows never span parts (a part is a batch of whole cases): judge per part.
-        let mut per_case: Vec<BTreeMap<u64, Option<CaseValue>>> =
-            idx.iter().map(|_| BTreeMap::new()).collect();
+    let configs: Vec<&'static str> = CONFIGS.iter().map(|c| c.name()).collect();
+    let loops: Vec<&'static str> = ALL_LOOPS.iter().map(|l| l.name()).collect();
+    // scope[j][config × loop]: whether rule idx[j] reads that row.
+    let scope: Vec<Vec<bool>> = idx
+        .iter()
+        .map(|&r| {
+            let mut v = Vec::new();
+            for c in &configs {
+                for l in &loops {
+                    v.push(t.rules[r].scopes(c, l));
+                }
+            }
+            v
+        })
+        .collect();
+    for part in ds.parts(table.name()) {
+        // A case's rows never span parts (a part is a batch of whole cases): judge per part,
+        // one slot per case of the part (its cases are first, first + N, … for N shards).
+        let slots = ((part.last_case - part.first_case) / ds.shard_count + 1) as usize;
+        let mut per_case: Vec<Vec<Option<CaseValue>>> =
+            idx.iter().map(|_| vec![None; slots]).collect();
         let path = ds.dir.join(&part.file.path).display().to_string();
         for b in ds.read_part(part, Some(&cols))? {
             let id = column::<UInt64Array>(&b, "case_id", &path)?;
             let config = column::<StringArray>(&b, "config", &path)?;
             let lp = column::<StringArray>(&b, "loop", &path)?;
-            let mut values: HashMap<&str, Vec<Option<f64>>> = HashMap::new();
+            let mut values: Vec<Vec<Option<f64>>> = Vec::new();
             for &r in idx {
-                let c = t.rules[r].metric.column;
-                if !values.contains_key(c) {
-                    values.insert(c, numbers(&b, c, &path)?);
-                }
+                values.push(numbers(&b, t.rules[r].metric.column, &path)?);
             }
             for i in 0..b.num_rows() {
-                let (c, l) = (config.value(i), lp.value(i));
+                let k = id.value(i);
+                let bad = |what: String| {
+                    GateError::from(DatasetError {
+                        path: path.clone().into(),
+                        message: what,
+                    })
+                };
+                let (Some(ci), Some(li)) = (
+                    configs.iter().position(|c| *c == config.value(i)),
+                    loops.iter().position(|l| *l == lp.value(i)),
+                ) else {
+                    return Err(bad(format!(
+                        "row {i}: unknown configuration or loop `{}`/`{}`",
+                        config.value(i),
+                        lp.value(i)
+                    )));
+                };
+                if k < part.first_case || k > part.last_case || k % ds.shard_count != part.shard {
+                    return Err(bad(format!(
+                        "case {k} does not belong in this part (cases {}..={} of shard {})",
+                        part.first_case, part.last_case, part.shard
+                    )));
+                }
+                let slot = ((k - part.first_case) / ds.shard_count) as usize;
                 for (j, &r) in idx.iter().enumerate() {
-                    let rule = &t.rules[r];
-                    if !rule.scopes(c, l) {
+                    if !scope[j][ci * loops.len() + li] {
                         continue;
                     }
-                    let v = judge(&rule.metric, values[rule.metric.column][i]);
-                    let k = id.value(i);
+                    let rule = &t.rules[r];
                     let cv = CaseValue {
                         case_id: k,
-                        value: v,
-                        config: c.to_owned(),
-                        lp: l.to_owned(),
+                        value: judge(&rule.metric, values[j][i]),
+                        config: configs[ci],
+                        lp: loops[li],
                     };
-                    let slot = per_case[j].entry(k).or_insert(None);
-                    keep_worse(rule, slot, cv);
+                    keep_worse(rule, &mut per_case[j][slot], cv);
                 }
             }
         }
         for (j, &r) in idx.iter().enumerate() {
-            for v in std::mem::take(&mut per_case[j]).into_values().flatten() {
+            for v in std::mem::take(&mut per_case[j]).into_iter().flatten() {
                 accs[r].add(&t.rules[r], v);
             }
         }

@@ -172,7 +172,7 @@ fn details(o: &GateOutcome, t: &Thresholds) -> Vec<(String, Vec<String>)> {
             lines.push(format!(
                 "case {} ({}): {} = {}{}",
                 w.case_id,
-                where_text(&w.config, &w.lp),
+                where_text(w.config, w.lp),
                 rule.metric.name,
                 value,
                 if p.is_empty() {
