@@ -17,6 +17,7 @@ use serde_json::json;
 
 mod bench;
 mod gate;
+mod query;
 mod simulate;
 mod sweep;
 
@@ -58,6 +59,9 @@ enum Command {
     /// Judge a results directory against margin thresholds (exit 0 pass, 1 fail, 2 unusable
     /// input), optionally against a baseline run; JUnit XML and Markdown for CI.
     Gate(gate::GateArgs),
+    /// SQL over a results directory (tables cases, margins, crossovers, limit_cycles,
+    /// eigenvalues), printed as a table, CSV or JSON. Needs a build with `--features query`.
+    Query(query::QueryArgs),
 }
 
 #[derive(clap::Args)]
@@ -941,6 +945,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench(args) => bench::bench(&args),
         Command::Simulate(args) => simulate::run(&args),
         Command::Gate(args) => gate::run(&args),
+        Command::Query(args) => query::run(&args),
     }
 }
 

@@ -172,6 +172,11 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
     install_stop_handler();
     let progress = Report::new();
     let report = run(&sweep, &opts, &STOP, &progress)?;
+    if let Some(holder) = &report.lock_taken_over {
+        eprintln!(
+            "disperse: took over the lock of a run that ended without releasing it ({holder})"
+        );
+    }
     let m = &report.manifest;
     eprintln!(
         "disperse: {} cases computed in {:.1} s ({:.1} cases/s on {} threads, Parquet writing {:.1} % of wall time); {} of {} done in {}",

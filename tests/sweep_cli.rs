@@ -488,3 +488,93 @@ fn bad_specs_name_file_line_and_key_before_any_work() {
         );
     }
 }
+
+/// Two processes for the same shard (a duplicated pod, a sweep started twice): the second is
+/// refused while the first holds the lock and the first completes alone; the lock of a killed
+/// run is taken over by the resume.
+#[test]
+fn a_second_writer_of_the_same_shard_is_refused_and_a_dead_ones_lock_is_taken_over() {
+    let dir = scratch("sweep-lock");
+    // With the describing-function check the first run lasts seconds, long enough for the
+    // second to find it running.
+    let slow = write_spec(
+        &dir,
+        "slow.toml",
+        &SPEC.replace("describing_function = false", "describing_function = true"),
+    );
+    let out = dir.join("out");
+    let first = Command::new(env!("CARGO_BIN_EXE_disperse"))
+        .args(["sweep", &slow, "--out", path_str(&out), "--batch-size", "5"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait for the lock file to name its holder.
+    let lock = out.join(".sweep-lock");
+    let t0 = std::time::Instant::now();
+    while !std::fs::read_to_string(&lock).is_ok_and(|s| s.contains(&format!("pid {}", first.id())))
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the first run never took its lock"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (code, err) = stderr_of(&["sweep", &slow, "--out", path_str(&out), "--resume"]);
+    let mut first = first;
+    let first_code = first.wait().unwrap().code();
+    assert_eq!(first_code, Some(0));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains(&format!("is being written by pid {}", first.id())),
+        "{err}"
+    );
+    assert_eq!(manifest(&out, "manifest.json")["cases_done"], 45);
+    assert_eq!(
+        std::fs::read_to_string(&lock).unwrap(),
+        "",
+        "a finished run leaves its lock empty"
+    );
+    // Killed while holding the lock: the next run takes it over and says so.
+    let killed = dir.join("killed");
+    let code = run_and_signal(
+        &slow,
+        &killed,
+        false,
+        Duration::from_millis(500),
+        libc::SIGKILL,
+    );
+    assert_eq!(code, None, "killed by the signal");
+    let (code, err) = stderr_of(&["sweep", &slow, "--out", path_str(&killed), "--resume"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        err.contains("took over the lock of a run that ended without releasing it (pid"),
+        "{err}"
+    );
+}
+
+/// A listed part damaged after the run (same length, one byte changed) is found by its
+/// SHA-256 on resume, recomputed and rewritten with the original content.
+#[test]
+fn resume_recomputes_a_part_whose_hash_does_not_match() {
+    let dir = scratch("sweep-bad-part");
+    let spec = write_spec(&dir, "spec.toml", SPEC);
+    let out = dir.join("out");
+    sweep_ok(&["sweep", &spec, "--out", path_str(&out), "--batch-size", "5"]);
+    let expected = dataset(&out);
+    let m = manifest(&out, "manifest.json");
+    let part = out.join(m["parts"][2]["files"][1]["path"].as_str().unwrap());
+    let original = std::fs::read(&part).unwrap();
+    let mut bytes = original.clone();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x10;
+    std::fs::write(&part, &bytes).unwrap();
+    sweep_ok(&["sweep", &spec, "--out", path_str(&out), "--resume"]);
+    assert_eq!(
+        std::fs::read(&part).unwrap(),
+        original,
+        "the part is rewritten bit for bit"
+    );
+    assert_eq!(dataset(&out), expected);
+    assert_eq!(manifest(&out, "manifest.json")["cases_done"], 45);
+}

@@ -11,6 +11,7 @@
 //!
 //! The spec format and the sampler algorithms (a stability contract) are in `sweeps/SPEC.md`.
 
+pub mod lock;
 pub mod manifest;
 pub mod normal;
 pub mod params;

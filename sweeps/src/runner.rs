@@ -189,6 +189,8 @@ pub struct RunReport {
     pub computed: u64,
     /// Stopped early by the stop flag; the manifest says `interrupted`.
     pub interrupted: bool,
+    /// The lock holder this run took over: a process that was killed while writing.
+    pub lock_taken_over: Option<String>,
     /// This process's wall time and writer time, seconds.
     pub wall_s: f64,
     pub write_s: f64,
@@ -454,6 +456,17 @@ pub fn run(
             .map_err(|e| RunError::Io(io::Error::other(e.to_string())))?
     };
     let threads = pool.current_num_threads();
+    fs::create_dir_all(&opts.out)
+        .map_err(|e| io::Error::new(e.kind(), format!("creating {}: {e}", opts.out.display())))?;
+    let lock = crate::lock::acquire(&opts.out, opts.shard).map_err(|e| match e {
+        crate::lock::LockError::Held { path, holder } => RunError::Refused(format!(
+            "{} is being written by {holder} (lock {}); one process per shard: wait for it, \
+             or stop it and `--resume`",
+            opts.out.display(),
+            path.display()
+        )),
+        crate::lock::LockError::Io(e) => RunError::Io(e),
+    })?;
     let fresh = new_manifest(sweep, opts, threads);
     let mut m = match check_existing(opts, &fresh)? {
         Some(mut old) => {
@@ -464,16 +477,16 @@ pub fn run(
     };
     m.timings.sessions += 1;
     m.status = "running".to_owned();
-    fs::create_dir_all(&opts.out)
-        .map_err(|e| io::Error::new(e.kind(), format!("creating {}: {e}", opts.out.display())))?;
     remove_stale_temporaries(&opts.out, opts.shard)?;
 
-    // Keep only listed batches whose files are all present at their recorded sizes.
+    // Keep only listed batches whose files are all present with their recorded length and
+    // SHA-256; a damaged part is recomputed (and rewritten with the same content).
     m.parts.retain(|p| {
         p.files.len() == results::TABLES.len()
-            && p.files
-                .iter()
-                .all(|f| fs::metadata(opts.out.join(&f.path)).is_ok_and(|md| md.len() == f.bytes))
+            && p.files.iter().all(|f| {
+                results::hash_file(&opts.out.join(&f.path))
+                    .is_ok_and(|(bytes, sha)| bytes == f.bytes && sha == f.sha256)
+            })
     });
     m.cases_done = m.parts.iter().map(|p| p.cases).sum();
     m.cases_failed = m.parts.iter().map(|p| p.failed).sum();
@@ -604,6 +617,7 @@ pub fn run(
         manifest: m,
         computed,
         interrupted,
+        lock_taken_over: lock.taken_over.clone(),
         wall_s: session_wall.elapsed().as_secs_f64(),
         write_s,
         analysis_s,
