@@ -231,10 +231,26 @@ impl<'d> Tbl<'d> {
     }
 
     fn missing(&self, key: &str, expected: &str) -> InputError {
+        // A key that is present but misspelt is the likeliest cause: name it.
+        let hint = {
+            let used = self.used.borrow();
+            let unread: Vec<&str> = self
+                .t
+                .iter()
+                .map(|(k, _)| k)
+                .filter(|k| *k != key && !used.contains(*k))
+                .collect();
+            unread
+                .into_iter()
+                .map(|k| (k, suggest(key, [k])))
+                .find(|(_, s)| s.is_some())
+                .map(|(k, _)| format!(" (is `{k}` on line {} a misspelling?)", self.line_of(k)))
+                .unwrap_or_default()
+        };
         self.doc.error_at(
             self.doc.line(self.span.clone()),
             &self.path_of(key),
-            format!("missing key; expected {expected}"),
+            format!("missing key; expected {expected}{hint}"),
         )
     }
 

@@ -274,6 +274,23 @@ impl Rule {
     }
 }
 
+/// The keys of a `[[rule]]`.
+const RULE_KEYS: &[&str] = &[
+    "name",
+    "metric",
+    "configs",
+    "loops",
+    "min",
+    "max",
+    "expect",
+    "statistic",
+    "percentile",
+    "fraction",
+    "confidence",
+    "allow_failed_cases",
+    "max_regression",
+];
+
 /// A parsed thresholds file.
 #[derive(Debug, Clone)]
 pub struct Thresholds {
@@ -376,6 +393,8 @@ impl Thresholds {
             ));
         }
         for t in tables {
+            // Unknown keys first: a misspelt bound would otherwise read as a missing one.
+            t.finish(RULE_KEYS)?;
             let metric_name = t.str("metric")?;
             let metric = *METRICS
                 .iter()
