@@ -258,7 +258,7 @@ type Scratch = (
 );
 
 /// L(jω) of the seven loops, row-major.
-type LoopMatrix = [[c64; 7]; 7];
+pub(crate) type LoopMatrix = [[c64; 7]; 7];
 
 impl CaseModel {
     pub fn new(
@@ -346,7 +346,7 @@ impl CaseModel {
 /// Hashes the bits of a frequency (keys are `f64::to_bits`, already well spread in their
 /// high bits; a multiplicative mix moves them into the low bits the table uses).
 #[derive(Default)]
-struct FreqHasher(u64);
+pub(crate) struct FreqHasher(u64);
 
 impl Hasher for FreqHasher {
     fn finish(&self) -> u64 {
@@ -405,7 +405,7 @@ pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
 }
 
 /// [`loop_at_a_time`] of loop `i` with the loops `s` (distinct, not `i`) closed.
-fn schur_loop(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
+pub(crate) fn schur_loop(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
     let k = s.len();
     if k == 0 {
         return l[i][i];
@@ -484,7 +484,7 @@ fn pivot_row(m: &[[c64; 8]; 7], col: usize, k: usize) -> usize {
 /// Lightly damped poles closer than a tenth of their half-power bandwidth (ζω) share one
 /// cluster of grid points: the same flex mode appears, barely moved, in the open loop and in
 /// every configuration's closed loop.
-fn merge_resonances(mut poles: Vec<c64>) -> Vec<c64> {
+pub(crate) fn merge_resonances(mut poles: Vec<c64>) -> Vec<c64> {
     poles.retain(|p| p.im > 0.0 && p.re.is_finite() && p.im.is_finite());
     poles.sort_by(|a, b| a.norm().total_cmp(&b.norm()));
     let mut out: Vec<c64> = Vec::with_capacity(poles.len());

@@ -28,3 +28,4 @@ pub mod simulate;
 pub mod ss;
 pub mod tf;
 pub mod vehicle;
+pub mod zdomain;

@@ -37,7 +37,7 @@
 //!
 //! All signals are perturbations from the trim point.
 
-mod discrete;
+pub(crate) mod discrete;
 mod oscillation;
 
 pub use discrete::{expm, zoh, OutputMap, Stepper};
