@@ -18,6 +18,7 @@ use serde_json::json;
 mod bench;
 mod simulate;
 mod sweep;
+mod zdomain;
 
 #[derive(Parser)]
 #[command(
@@ -101,6 +102,8 @@ struct AnalyzeArgs {
     /// Analysis grid density (points per decade, before resonance clustering).
     #[arg(long, default_value_t = 60)]
     per_decade: usize,
+    #[command(flatten)]
+    z: zdomain::DomainArgs,
 }
 
 #[derive(Subcommand)]
@@ -167,6 +170,8 @@ struct ExportArgs {
     /// Output file.
     #[arg(long)]
     out: PathBuf,
+    #[command(flatten)]
+    z: zdomain::DomainArgs,
 }
 
 /// An input error already formatted with file, line and key: exit code 2.
@@ -290,6 +295,9 @@ fn vehicle_check(spec: &str, as_json: bool) -> Result<()> {
 }
 
 fn export(args: &ExportArgs) -> Result<()> {
+    if let Some(z) = args.z.sampled()? {
+        return zdomain::export(args, &z);
+    }
     let v = load_vehicle(&args.vehicle)?;
     let delays = match args.delays {
         Delays::Pade => DelayModel::Pade,
@@ -399,6 +407,9 @@ fn fmt_opt(x: Option<f64>, prec: usize) -> String {
 
 fn analyze(args: &AnalyzeArgs) -> Result<()> {
     use disperse_engine::analysis::AnalysisOptions;
+    if let Some(z) = args.z.sampled()? {
+        return zdomain::analyze(args, &z);
+    }
     let v = load_vehicle(&args.vehicle)?;
     let design = disperse_engine::control::design(&v)
         .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
@@ -455,6 +466,7 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
     if args.json {
         let out = json!({
             "vehicle": v.name,
+            "domain": "s",
             "model": if args.rigid { "rigid" } else { "full" },
             "states": a.states,
             "frequency_points": a.frequency_points,

@@ -1,0 +1,295 @@
+//! `--domain s|z` on `analyze` and `export`: the sampled-data (z-domain) model of the
+//! source's Section 3 (see `disperse_engine::zdomain`).
+
+use anyhow::{bail, Result};
+use clap::ValueEnum;
+use disperse_engine::analysis::AnalysisOptions;
+use disperse_engine::margins::CrossoverKind;
+use disperse_engine::plant::PlantOptions;
+use disperse_engine::zdomain::{analyze_case_z, s_equivalent, DiscreteCaseModel, SampledOptions};
+use serde_json::json;
+
+use crate::{flag_error, fmt_opt, load_vehicle, opt, AnalyzeArgs, ExportArgs, Format, What};
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Domain {
+    /// Continuous time: L(jω), eigenvalues in s.
+    S,
+    /// Sampled data: ZOH plant with computational delay, Tustin controller, L(e^{jωT}).
+    Z,
+}
+
+/// The options of the z-domain model (each only with `--domain z`).
+#[derive(clap::Args, Clone)]
+pub struct DomainArgs {
+    /// Continuous (s) or sampled-data (z) analysis.
+    #[arg(long, value_enum, default_value = "s")]
+    pub domain: Domain,
+    /// With --domain z: the sampling period T in seconds, 0 < T <= 1 [default: 0.04].
+    #[arg(long)]
+    pub sample_period_s: Option<f64>,
+    /// With --domain z: the computational delay at the plant inputs in seconds, 0 to 50·T
+    /// (whole samples become z^-1, the fraction is exact) [default: 0.02].
+    #[arg(long)]
+    pub input_delay_s: Option<f64>,
+    /// With --domain z: extra z^-1 on the alpha, beta, phi, theta estimates, 0 to 50 [default: 1].
+    #[arg(long)]
+    pub estimate_delay_samples: Option<usize>,
+}
+
+impl DomainArgs {
+    /// The sampled options for --domain z; an error if z options are given with --domain s.
+    pub fn sampled(&self) -> Result<Option<SampledOptions>> {
+        if self.domain == Domain::S {
+            for (set, flag) in [
+                (self.sample_period_s.is_some(), "--sample-period-s"),
+                (self.input_delay_s.is_some(), "--input-delay-s"),
+                (self.estimate_delay_samples.is_some(), "--estimate-delay-samples"),
+            ] {
+                if set {
+                    return Err(flag_error(flag, "applies to --domain z only".into()));
+                }
+            }
+            return Ok(None);
+        }
+        let d = SampledOptions::default();
+        let o = SampledOptions {
+            sample_period_s: self.sample_period_s.unwrap_or(d.sample_period_s),
+            input_delay_s: self.input_delay_s.unwrap_or(d.input_delay_s),
+            estimate_delay_samples: self.estimate_delay_samples.unwrap_or(d.estimate_delay_samples),
+        };
+        if let Err(e) = o.validate() {
+            return Err(match &e {
+                disperse_engine::zdomain::ZError::Option { option, message } => {
+                    flag_error(&format!("--{}", option.replace('_', "-")), message.clone())
+                }
+                _ => flag_error("--domain", e.to_string()),
+            });
+        }
+        Ok(Some(o))
+    }
+}
+
+fn crossovers_json(m: &disperse_engine::margins::LoopMargins) -> serde_json::Value {
+    m.crossovers
+        .iter()
+        .map(|c| {
+            json!({
+                "kind": match c.kind { CrossoverKind::Gain => "gain", CrossoverKind::Phase => "phase" },
+                "freq_rad_s": c.freq_rad_s, "margin": c.margin,
+            })
+        })
+        .collect::<Vec<_>>()
+        .into()
+}
+
+/// `analyze --domain z`.
+pub fn analyze(args: &AnalyzeArgs, z: &SampledOptions) -> Result<()> {
+    if args.plots.is_some() {
+        bail!("--plots is available with --domain s only");
+    }
+    if matches!(args.delays, crate::Delays::Pade) {
+        bail!("--delays pade applies to --domain s: the z-domain model carries its delays exactly as samples");
+    }
+    let v = load_vehicle(&args.vehicle)?;
+    let design = disperse_engine::control::design(&v)
+        .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
+    let mut opts = AnalysisOptions {
+        per_decade: args.per_decade,
+        ..AnalysisOptions::default()
+    };
+    if args.rigid {
+        opts.plant = Some(PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination));
+        opts.flex_filters = false;
+    }
+    if !args.no_df {
+        eprintln!("disperse: note: the describing-function limit-cycle check is not available in the z-domain (run --domain s for it)");
+    }
+    let a = analyze_case_z(&v, &design, &opts, z).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    let t = z.sample_period_s;
+    if args.json {
+        let out = json!({
+            "vehicle": v.name,
+            "domain": "z",
+            "dt_s": t,
+            "input_delay_s": z.input_delay_s,
+            "estimate_delay_samples": z.estimate_delay_samples,
+            "nyquist_rad_s": z.nyquist_rad_s(),
+            "model": if args.rigid { "rigid" } else { "full" },
+            "states": a.states,
+            "frequency_points": a.frequency_points,
+            "eigen": a.eigen.iter().map(|e| json!({
+                "config": e.config.name(), "stable": e.stable,
+                "spectral_radius": e.spectral_radius, "max_real": e.max_real_equiv,
+                "min_zeta": e.min_zeta, "min_zeta_wn_rad_s": e.min_zeta_wn_rad_s,
+                "neutral_states": e.neutral_states,
+                "eigenvalues_z": e.eigenvalues.iter().map(|z| [z.re, z.im]).collect::<Vec<_>>(),
+                "eigenvalues_s_equivalent": e.eigenvalues.iter().map(|z| { let s = s_equivalent(*z, t); [s.re, s.im] }).collect::<Vec<_>>(),
+            })).collect::<Vec<_>>(),
+            "margins": a.loops.iter().map(|l| { let m = &l.margins; json!({
+                "config": l.config.name(), "loop": l.lp.name(),
+                "gm_low_db": opt(m.gm_low_db), "gm_low_freq_rad_s": opt(m.gm_low_freq_rad_s),
+                "gm_high_db": opt(m.gm_high_db), "gm_high_freq_rad_s": opt(m.gm_high_freq_rad_s),
+                "pm_deg": opt(m.pm_deg), "pm_freq_rad_s": opt(m.pm_freq_rad_s),
+                "dm_s": opt(m.dm_s), "dm_samples": opt(a.delay_margin_samples(m)),
+                "flex_gm_db": opt(m.flex_gm_db), "flex_peak_freq_rad_s": opt(m.flex_peak_freq_rad_s),
+                "crossovers": crossovers_json(m),
+            })}).collect::<Vec<_>>(),
+            "limit_cycles": [],
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!(
+        "{}: {} in z: T = {} s (Nyquist {:.4} rad/s), computational delay {} s, {} extra z^-1 on the estimates ({} closed-loop states)",
+        args.vehicle,
+        if args.rigid { "rigid body" } else { "full model" },
+        t,
+        z.nyquist_rad_s(),
+        z.input_delay_s,
+        z.estimate_delay_samples,
+        a.states
+    );
+    println!("\nclosed-loop eigenvalues (z; damping from the equivalent s = ln(z)/T)");
+    println!(
+        "  {:<10} {:>7} {:>10} {:>12} {:>10} {:>12}",
+        "config", "stable", "max_|z|", "max_real_s", "min_zeta", "at_wn_rad_s"
+    );
+    for e in &a.eigen {
+        println!(
+            "  {:<10} {:>7} {:>10.6} {:>12.5} {:>10.4} {:>12.4}",
+            e.config.name(),
+            e.stable,
+            e.spectral_radius,
+            e.max_real_equiv,
+            e.min_zeta,
+            e.min_zeta_wn_rad_s
+        );
+    }
+    println!("\nloop-at-a-time margins from L(e^jwT) up to Nyquist (other loops of the configuration closed; '-' = none)");
+    println!(
+        "  {:<10} {:<11} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9} {:>9}",
+        "config", "loop", "gm_low", "at", "gm_high", "at", "pm_deg", "at", "dm_s", "dm_samp", "flex_gm"
+    );
+    for l in &a.loops {
+        let m = &l.margins;
+        println!(
+            "  {:<10} {:<11} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9} {:>9}",
+            l.config.name(),
+            l.lp.name(),
+            fmt_opt(m.gm_low_db, 2),
+            fmt_opt(m.gm_low_freq_rad_s, 4),
+            fmt_opt(m.gm_high_db, 2),
+            fmt_opt(m.gm_high_freq_rad_s, 4),
+            fmt_opt(m.pm_deg, 1),
+            fmt_opt(m.pm_freq_rad_s, 4),
+            fmt_opt(m.dm_s, 3),
+            fmt_opt(a.delay_margin_samples(m), 2),
+            fmt_opt(m.flex_gm_db, 2),
+        );
+    }
+    Ok(())
+}
+
+fn mat(m: &faer::Mat<f64>) -> serde_json::Value {
+    crate::mat_rows(m)
+}
+
+/// `export --domain z`: the sampled plant (seven demands → the controller's eight inputs) or
+/// one broken loop, with `dt_s`, and the continuous parts it was made from.
+pub fn export(args: &ExportArgs, z: &SampledOptions) -> Result<()> {
+    use disperse_engine::control::{Config, LoopId};
+    if matches!(args.delays, crate::Delays::Exact) {
+        bail!("--delays exact applies to --domain s: the z-domain model carries its delays as samples");
+    }
+    let v = load_vehicle(&args.vehicle)?;
+    let design = disperse_engine::control::design(&v)
+        .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
+    let rigid = args.rigid || matches!(args.what, What::Rigid);
+    let mut opts = AnalysisOptions::default();
+    if rigid {
+        opts.plant = Some(PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination));
+        opts.flex_filters = false;
+    }
+    let model = DiscreteCaseModel::new(&v, &design, &opts, z).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    let pc = &model.plant_continuous;
+    let kc = &model.controller_continuous;
+    let mut extra = json!({
+        "vehicle": v.name, "time_domain": "discrete", "dt_s": z.sample_period_s,
+        "input_delay_s": z.input_delay_s, "estimate_delay_samples": z.estimate_delay_samples,
+        "model": if rigid { "rigid" } else { "full" },
+        "continuous_plant": {
+            "a": mat(&pc.a), "b": mat(&pc.b), "c": mat(&pc.c), "d": mat(&pc.d),
+            "inputs": pc.inputs.as_slice(), "outputs": pc.outputs.as_slice(),
+            "estimated_rows": model.estimated_rows,
+            "note": "the seven demands to the controller's inputs, no transport delays: the z model applies the computational delay and the estimate z^-1 instead",
+        },
+        "continuous_controller": {
+            "a": mat(&kc.a), "b": mat(&kc.b), "c": mat(&kc.c), "d": mat(&kc.d),
+            "states": kc.states.as_slice(),
+            "tustin_steps_s": model.controller_steps_s,
+            "prewarp_rad_s": design.filter.notch_rad_s,
+        },
+    });
+    let ss = match args.what {
+        What::Plant | What::Rigid => model.plant.ss.clone(),
+        What::Loop => {
+            let cfg_name = args.config.as_deref().ok_or_else(|| {
+                flag_error("--config", "--what loop needs --config (aero_only, rcs_only, blended)".into())
+            })?;
+            let cfg = Config::from_name(cfg_name).ok_or_else(|| {
+                flag_error("--config", format!("unknown configuration `{cfg_name}`; expected aero_only, rcs_only or blended"))
+            })?;
+            let loop_name = args
+                .loop_name
+                .as_deref()
+                .ok_or_else(|| flag_error("--loop", "--what loop needs --loop".into()))?;
+            let lp = LoopId::from_name(loop_name)
+                .filter(|l| cfg.loops().contains(l))
+                .ok_or_else(|| {
+                    flag_error(
+                        "--loop",
+                        format!(
+                            "`{loop_name}` is not a loop of {cfg_name}; its loops are {}",
+                            cfg.loops().iter().map(|l| l.name()).collect::<Vec<_>>().join(", ")
+                        ),
+                    )
+                })?;
+            let others: Vec<LoopId> = cfg.loops().into_iter().filter(|&l| l != lp).collect();
+            if let Some(o) = extra.as_object_mut() {
+                o.insert("config".into(), json!(cfg.name()));
+                o.insert("loop".into(), json!(lp.name()));
+                o.insert("closed_loops".into(), json!(others.iter().map(|l| l.name()).collect::<Vec<_>>()));
+                o.insert("convention".into(), json!("L(z) from the demand injected at the break point to minus the demand the controller computes; x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k] every dt_s; the loop closes with negative feedback through L (1 + L = 0)"));
+            }
+            model.open_loop(&others, lp).ss
+        }
+    };
+    let file = std::fs::File::create(&args.out)
+        .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", args.out.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    match args.format {
+        Format::Json => serde_json::to_writer(&mut w, &disperse_reports::export::state_space_json(&ss, extra))?,
+        Format::Npz => disperse_reports::export::write_npz(
+            &ss,
+            &[
+                ("dt_s", z.sample_period_s),
+                ("input_delay_s", z.input_delay_s),
+                ("estimate_delay_samples", z.estimate_delay_samples as f64),
+            ],
+            &mut w,
+        )?,
+    }
+    use std::io::Write;
+    w.flush()
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", args.out.display()))?;
+    eprintln!(
+        "wrote {} (discrete, dt {} s: {} states, {} inputs, {} outputs)",
+        args.out.display(),
+        z.sample_period_s,
+        ss.nx(),
+        ss.nu(),
+        ss.ny()
+    );
+    Ok(())
+}
