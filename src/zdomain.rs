@@ -123,6 +123,7 @@ pub fn analyze(args: &AnalyzeArgs, z: &SampledOptions) -> Result<()> {
                 "spectral_radius": e.spectral_radius, "max_real": e.max_real_equiv,
                 "min_zeta": e.min_zeta, "min_zeta_wn_rad_s": e.min_zeta_wn_rad_s,
                 "neutral_states": e.neutral_states,
+                "neutral_eigenvalues_z": e.neutral_eigenvalues.iter().map(|z| [z.re, z.im]).collect::<Vec<_>>(),
                 "eigenvalues_z": e.eigenvalues.iter().map(|z| [z.re, z.im]).collect::<Vec<_>>(),
                 "eigenvalues_s_equivalent": e.eigenvalues.iter().map(|z| { let s = s_equivalent(*z, t); [s.re, s.im] }).collect::<Vec<_>>(),
             })).collect::<Vec<_>>(),
