@@ -30,6 +30,16 @@ fn analysis(c: &mut Criterion) {
     g.bench_function("full_flex_case", |b| {
         b.iter(|| black_box(analyze_case(black_box(&v), &d, &full).unwrap()))
     });
+    // The same case in z (T = 40 ms, 20 ms computational delay, one z^-1 on the estimates):
+    // the budget is at most 1.5x full_flex_case.
+    let zopts = disperse_engine::zdomain::SampledOptions::default();
+    g.bench_function("full_flex_case_z", |b| {
+        b.iter(|| {
+            black_box(
+                disperse_engine::zdomain::analyze_case_z(black_box(&v), &d, &full, &zopts).unwrap(),
+            )
+        })
+    });
     g.bench_function("rigid_case", |b| {
         b.iter(|| black_box(analyze_case(black_box(&v), &d, &rigid).unwrap()))
     });
