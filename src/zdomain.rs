@@ -44,7 +44,10 @@ impl DomainArgs {
             for (set, flag) in [
                 (self.sample_period_s.is_some(), "--sample-period-s"),
                 (self.input_delay_s.is_some(), "--input-delay-s"),
-                (self.estimate_delay_samples.is_some(), "--estimate-delay-samples"),
+                (
+                    self.estimate_delay_samples.is_some(),
+                    "--estimate-delay-samples",
+                ),
             ] {
                 if set {
                     return Err(flag_error(flag, "applies to --domain z only".into()));
@@ -56,7 +59,9 @@ impl DomainArgs {
         let o = SampledOptions {
             sample_period_s: self.sample_period_s.unwrap_or(d.sample_period_s),
             input_delay_s: self.input_delay_s.unwrap_or(d.input_delay_s),
-            estimate_delay_samples: self.estimate_delay_samples.unwrap_or(d.estimate_delay_samples),
+            estimate_delay_samples: self
+                .estimate_delay_samples
+                .unwrap_or(d.estimate_delay_samples),
         };
         if let Err(e) = o.validate() {
             return Err(match &e {
@@ -99,13 +104,17 @@ pub fn analyze(args: &AnalyzeArgs, z: &SampledOptions) -> Result<()> {
         ..AnalysisOptions::default()
     };
     if args.rigid {
-        opts.plant = Some(PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination));
+        opts.plant = Some(PlantOptions::rigid(
+            v.options.rate_axes,
+            v.options.turn_coordination,
+        ));
         opts.flex_filters = false;
     }
     if !args.no_df {
         eprintln!("disperse: note: the describing-function limit-cycle check is not available in the z-domain (run --domain s for it)");
     }
-    let a = analyze_case_z(&v, &design, &opts, z).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    let a = analyze_case_z(&v, &design, &opts, z)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
     let t = z.sample_period_s;
     if args.json {
         let out = json!({
@@ -170,7 +179,17 @@ pub fn analyze(args: &AnalyzeArgs, z: &SampledOptions) -> Result<()> {
     println!("\nloop-at-a-time margins from L(e^jwT) up to Nyquist (other loops of the configuration closed; '-' = none)");
     println!(
         "  {:<10} {:<11} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9} {:>9}",
-        "config", "loop", "gm_low", "at", "gm_high", "at", "pm_deg", "at", "dm_s", "dm_samp", "flex_gm"
+        "config",
+        "loop",
+        "gm_low",
+        "at",
+        "gm_high",
+        "at",
+        "pm_deg",
+        "at",
+        "dm_s",
+        "dm_samp",
+        "flex_gm"
     );
     for l in &a.loops {
         let m = &l.margins;
@@ -209,10 +228,14 @@ pub fn export(args: &ExportArgs, z: &SampledOptions) -> Result<()> {
     let rigid = args.rigid || matches!(args.what, What::Rigid);
     let mut opts = AnalysisOptions::default();
     if rigid {
-        opts.plant = Some(PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination));
+        opts.plant = Some(PlantOptions::rigid(
+            v.options.rate_axes,
+            v.options.turn_coordination,
+        ));
         opts.flex_filters = false;
     }
-    let model = DiscreteCaseModel::new(&v, &design, &opts, z).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    let model = DiscreteCaseModel::new(&v, &design, &opts, z)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
     let pc = &model.plant_continuous;
     let kc = &model.controller_continuous;
     let mut extra = json!({
@@ -236,7 +259,10 @@ pub fn export(args: &ExportArgs, z: &SampledOptions) -> Result<()> {
         What::Plant | What::Rigid => model.plant.ss.clone(),
         What::Loop => {
             let cfg_name = args.config.as_deref().ok_or_else(|| {
-                flag_error("--config", "--what loop needs --config (aero_only, rcs_only, blended)".into())
+                flag_error(
+                    "--config",
+                    "--what loop needs --config (aero_only, rcs_only, blended)".into(),
+                )
             })?;
             let cfg = Config::from_name(cfg_name).ok_or_else(|| {
                 flag_error("--config", format!("unknown configuration `{cfg_name}`; expected aero_only, rcs_only or blended"))
@@ -252,7 +278,11 @@ pub fn export(args: &ExportArgs, z: &SampledOptions) -> Result<()> {
                         "--loop",
                         format!(
                             "`{loop_name}` is not a loop of {cfg_name}; its loops are {}",
-                            cfg.loops().iter().map(|l| l.name()).collect::<Vec<_>>().join(", ")
+                            cfg.loops()
+                                .iter()
+                                .map(|l| l.name())
+                                .collect::<Vec<_>>()
+                                .join(", ")
                         ),
                     )
                 })?;
@@ -260,7 +290,10 @@ pub fn export(args: &ExportArgs, z: &SampledOptions) -> Result<()> {
             if let Some(o) = extra.as_object_mut() {
                 o.insert("config".into(), json!(cfg.name()));
                 o.insert("loop".into(), json!(lp.name()));
-                o.insert("closed_loops".into(), json!(others.iter().map(|l| l.name()).collect::<Vec<_>>()));
+                o.insert(
+                    "closed_loops".into(),
+                    json!(others.iter().map(|l| l.name()).collect::<Vec<_>>()),
+                );
                 o.insert("convention".into(), json!("L(z) from the demand injected at the break point to minus the demand the controller computes; x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k] every dt_s; the loop closes with negative feedback through L (1 + L = 0)"));
             }
             model.open_loop(&others, lp).ss
@@ -270,7 +303,10 @@ pub fn export(args: &ExportArgs, z: &SampledOptions) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", args.out.display()))?;
     let mut w = std::io::BufWriter::new(file);
     match args.format {
-        Format::Json => serde_json::to_writer(&mut w, &disperse_reports::export::state_space_json(&ss, extra))?,
+        Format::Json => serde_json::to_writer(
+            &mut w,
+            &disperse_reports::export::state_space_json(&ss, extra),
+        )?,
         Format::Npz => disperse_reports::export::write_npz(
             &ss,
             &[

@@ -578,3 +578,75 @@ fn resume_recomputes_a_part_whose_hash_does_not_match() {
     assert_eq!(dataset(&out), expected);
     assert_eq!(manifest(&out, "manifest.json")["cases_done"], 45);
 }
+
+/// Twenty seeded kill moments for each of SIGKILL and SIGTERM, from process start (vehicle
+/// and controller set-up) through part writes and manifest updates: each run resumes what the
+/// last one left; the finished dataset equals an uninterrupted run, every case once.
+#[test]
+fn twenty_seeded_kills_of_each_signal_lose_and_duplicate_nothing() {
+    let dir = scratch("sweep-seeded-kills");
+    let spec = write_spec(&dir, "spec.toml", &SPEC.replace("cases = 45", "cases = 90"));
+    let reference = dir.join("reference");
+    sweep_ok(&[
+        "sweep",
+        &spec,
+        "--out",
+        path_str(&reference),
+        "--batch-size",
+        "5",
+    ]);
+    let expected = dataset(&reference);
+    // A fixed linear congruential sequence: the same kill moments on every run of the test.
+    let mut state: u64 = 0x5eed;
+    let mut next_ms = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        10 + (state >> 33) % 900
+    };
+    for signal in [libc::SIGKILL, libc::SIGTERM] {
+        let out = dir.join(format!("killed-{signal}"));
+        let mut interrupted = 0;
+        let mut started_fresh = true;
+        while interrupted < 20 {
+            let code = run_and_signal(
+                &spec,
+                &out,
+                !started_fresh,
+                Duration::from_millis(next_ms()),
+                signal,
+            );
+            started_fresh = false;
+            match code {
+                // Finished before the signal: start over so that the next kill lands in a run.
+                Some(0) => {
+                    assert_eq!(dataset(&out), expected);
+                    std::fs::remove_dir_all(&out).unwrap();
+                    started_fresh = true;
+                }
+                None if signal == libc::SIGKILL => interrupted += 1,
+                // SIGTERM: the batch in flight is finished, the manifest says so, exit 130.
+                Some(130) if signal == libc::SIGTERM => {
+                    interrupted += 1;
+                    assert_eq!(manifest(&out, "manifest.json")["status"], "interrupted");
+                }
+                other => panic!("signal {signal}: unexpected exit {other:?}"),
+            }
+        }
+        if out.exists() {
+            sweep_ok(&["sweep", &spec, "--out", path_str(&out), "--resume"]);
+        } else {
+            sweep_ok(&["sweep", &spec, "--out", path_str(&out), "--batch-size", "5"]);
+        }
+        let got = dataset(&out);
+        assert_eq!(
+            case_ids(&got),
+            (0..90).collect::<Vec<u64>>(),
+            "signal {signal}: every case once"
+        );
+        assert_eq!(
+            got, expected,
+            "signal {signal}: identical to the uninterrupted run"
+        );
+    }
+}

@@ -51,13 +51,21 @@ fn pairs(v: &Value) -> Vec<(f64, f64)> {
 }
 
 fn check_model(rigid: bool, cases: &[(&str, &str)]) {
-    let dir = scratch(if rigid { "zdomain_rigid" } else { "zdomain_full" });
+    let dir = scratch(if rigid {
+        "zdomain_rigid"
+    } else {
+        "zdomain_full"
+    });
     let mut args = vec!["analyze", "--json", "--domain", "z", "--no-df"];
     if rigid {
         args.push("--rigid");
     }
     let out = disperse(&args);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let analysis: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(analysis["domain"], "z");
     assert_eq!(analysis["dt_s"].as_f64(), Some(0.04));
@@ -65,8 +73,19 @@ fn check_model(rigid: bool, cases: &[(&str, &str)]) {
     for &(config, lp) in cases {
         let file = dir.join(format!("{config}-{lp}.json"));
         let mut ex = vec![
-            "export", "--domain", "z", "--what", "loop", "--config", config, "--loop", lp,
-            "--format", "json", "--out", path_str(&file),
+            "export",
+            "--domain",
+            "z",
+            "--what",
+            "loop",
+            "--config",
+            config,
+            "--loop",
+            lp,
+            "--format",
+            "json",
+            "--out",
+            path_str(&file),
         ];
         if rigid {
             ex.push("--rigid");
@@ -89,17 +108,27 @@ fn check_model(rigid: bool, cases: &[(&str, &str)]) {
         );
         let rel = oracle["loop_rel_err"].as_f64().unwrap();
         let rel_low = oracle["loop_rel_err_low"].as_f64().unwrap();
-        assert!(rel < 1e-4, "{config}/{lp}: exported discrete loop differs from the rebuilt one by {rel:e}");
-        assert!(rel_low < 1e-3, "{config}/{lp}: below 0.1 rad/s the exported loop differs by {rel_low:e}");
+        assert!(
+            rel < 1e-4,
+            "{config}/{lp}: exported discrete loop differs from the rebuilt one by {rel:e}"
+        );
+        assert!(
+            rel_low < 1e-3,
+            "{config}/{lp}: below 0.1 rad/s the exported loop differs by {rel_low:e}"
+        );
         let dense = crossovers(&oracle["dense"]);
         for d in &dense {
             assert!(
-                ours.iter().any(|o| o.0 == d.0 && close(&d.0, o, (d.1, d.2))),
+                ours.iter()
+                    .any(|o| o.0 == d.0 && close(&d.0, o, (d.1, d.2))),
                 "{config}/{lp}: oracle crossover {d:?} not found by disperse: {ours:?}"
             );
         }
         for o in &ours {
-            if dense.iter().any(|d| d.0 == o.0 && close(&o.0, d, (o.1, o.2))) {
+            if dense
+                .iter()
+                .any(|d| d.0 == o.0 && close(&o.0, d, (o.1, o.2)))
+            {
                 continue;
             }
             // A pair closer than the oracle's scan spacing: confirm it with a local scan.
@@ -108,14 +137,25 @@ fn check_model(rigid: bool, cases: &[(&str, &str)]) {
                 &json!({"json": file, "w_min": o.1 * 0.995, "w_max": o.1 * 1.005, "points": 4000}),
             );
             assert!(
-                crossovers(&local["dense"]).iter().any(|d| d.0 == o.0 && close(&o.0, o, (d.1, d.2))),
+                crossovers(&local["dense"])
+                    .iter()
+                    .any(|d| d.0 == o.0 && close(&o.0, o, (d.1, d.2))),
                 "{config}/{lp}: disperse crossover {o:?} not confirmed by a local dense scan"
             );
         }
         let pc = &oracle["pc"];
-        for (w, pm) in pc["wgc"].as_array().unwrap().iter().zip(pc["pm"].as_array().unwrap()) {
+        for (w, pm) in pc["wgc"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(pc["pm"].as_array().unwrap())
+        {
             let (w, pm) = (w.as_f64().unwrap(), pm.as_f64().unwrap());
-            if w.is_finite() && pm.is_finite() && w > 1.01 * W_MIN && w < 0.99 * analysis["nyquist_rad_s"].as_f64().unwrap() {
+            if w.is_finite()
+                && pm.is_finite()
+                && w > 1.01 * W_MIN
+                && w < 0.99 * analysis["nyquist_rad_s"].as_f64().unwrap()
+            {
                 assert!(
                     ours.iter().any(|o| o.0 == "gain"
                         && (o.1 - w).abs() <= 1e-3 * w
@@ -125,9 +165,19 @@ fn check_model(rigid: bool, cases: &[(&str, &str)]) {
                 pc_matched += 1;
             }
         }
-        for (w, gm) in pc["wpc"].as_array().unwrap().iter().zip(pc["gm"].as_array().unwrap()) {
+        for (w, gm) in pc["wpc"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(pc["gm"].as_array().unwrap())
+        {
             let (w, gm) = (w.as_f64().unwrap(), gm.as_f64().unwrap());
-            if w.is_finite() && gm.is_finite() && gm > 0.0 && w > 1.01 * W_MIN && w < 0.99 * analysis["nyquist_rad_s"].as_f64().unwrap() {
+            if w.is_finite()
+                && gm.is_finite()
+                && gm > 0.0
+                && w > 1.01 * W_MIN
+                && w < 0.99 * analysis["nyquist_rad_s"].as_f64().unwrap()
+            {
                 let gm_db = 20.0 * gm.log10();
                 assert!(
                     ours.iter().any(|o| o.0 == "phase" && (o.1 - w).abs() <= 1e-3 * w && (o.2 - gm_db).abs() <= 0.05),
@@ -150,13 +200,20 @@ fn check_model(rigid: bool, cases: &[(&str, &str)]) {
         let mut ours_ev = pairs(&e["eigenvalues_z"]);
         ours_ev.extend(pairs(&e["neutral_eigenvalues_z"]));
         let theirs = pairs(&oracle["eig_z"]);
-        assert_eq!(ours_ev.len(), theirs.len(), "{config}: closed-loop orders differ");
+        assert_eq!(
+            ours_ev.len(),
+            theirs.len(),
+            "{config}: closed-loop orders differ"
+        );
         for z in theirs.iter().filter(|z| z.0.hypot(z.1) > 0.05) {
             let best = ours_ev
                 .iter()
                 .map(|o| (o.0 - z.0).hypot(o.1 - z.1))
                 .fold(f64::INFINITY, f64::min);
-            assert!(best < 1e-5, "{config}: oracle eigenvalue {z:?} nearest disperse one is {best:e} away");
+            assert!(
+                best < 1e-5,
+                "{config}: oracle eigenvalue {z:?} nearest disperse one is {best:e} away"
+            );
         }
     }
     assert!(pc_matched > 0, "python-control matched no crossover at all");
@@ -183,23 +240,38 @@ fn rigid_z_margins_match_independent_oracles() {
 fn flex_z_margins_match_independent_oracles() {
     check_model(
         false,
-        &[
-            ("rcs_only", "pitch_rcs"),
-            ("blended", "roll_aero"),
-        ],
+        &[("rcs_only", "pitch_rcs"), ("blended", "roll_aero")],
     );
 }
 
 #[test]
 fn z_options_are_checked_with_the_flag_named() {
-    let o = disperse(&["analyze", "--domain", "z", "--sample-period-s", "0", "--no-df"]);
+    let o = disperse(&[
+        "analyze",
+        "--domain",
+        "z",
+        "--sample-period-s",
+        "0",
+        "--no-df",
+    ]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("--sample-period-s") && err.contains("expected a sampling period in (0, 1] s, found 0"), "{err}");
-    let o = disperse(&["analyze", "--domain", "z", "--input-delay-s=-0.01", "--no-df"]);
+    assert!(
+        err.contains("--sample-period-s")
+            && err.contains("expected a sampling period in (0, 1] s, found 0"),
+        "{err}"
+    );
+    let o = disperse(&[
+        "analyze",
+        "--domain",
+        "z",
+        "--input-delay-s=-0.01",
+        "--no-df",
+    ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--input-delay-s"));
     let o = disperse(&["analyze", "--sample-period-s", "0.02", "--no-df"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--sample-period-s: applies to --domain z only"));
+    assert!(String::from_utf8_lossy(&o.stderr)
+        .contains("--sample-period-s: applies to --domain z only"));
 }

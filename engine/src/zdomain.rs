@@ -63,9 +63,13 @@ use crate::analysis::{
     merge_resonances, neutral_states, schur_loop, AnalysisOptions, FreqHasher, LoopMatrix,
     LoopResult,
 };
-use crate::control::{controller_ss, interconnect_parts, Config, Design, LoopId, ALL_LOOPS, CONFIGS};
+use crate::control::{
+    controller_ss, interconnect_parts, Config, Design, LoopId, ALL_LOOPS, CONFIGS,
+};
 use crate::fastresp::{BlockResponse, ResponseScratch};
-use crate::margins::{analysis_grid, loop_margins, Crossover, CrossoverKind, LoopMargins, MarginOptions};
+use crate::margins::{
+    analysis_grid, loop_margins, Crossover, CrossoverKind, LoopMargins, MarginOptions,
+};
 use crate::modes::wn_zeta;
 use crate::plant::{build_plant, DelayModel, PlantError, PlantOptions};
 use crate::simulate::discrete::zoh;
@@ -272,7 +276,12 @@ impl Pattern {
 
 /// Sets to zero the entries of a computed Φ = e^{AT} (n×n) and Ψ-type matrices (n×m) that are
 /// zero by structure (no path from j to i, resp. from input j to state i).
-fn structural_zoh(a: MatRef<'_, f64>, b: MatRef<'_, f64>, h: f64, reach: &Pattern) -> (Mat<f64>, Mat<f64>) {
+fn structural_zoh(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    h: f64,
+    reach: &Pattern,
+) -> (Mat<f64>, Mat<f64>) {
     let (mut phi, mut psi) = zoh(a, b, h);
     reach.mask(&mut phi);
     reach.times(&Pattern::of(b)).mask(&mut psi);
@@ -350,21 +359,22 @@ pub fn discretise_plant(
     // The input held at the sampling instant.
     let at_sample = early.or(late);
     // Raw sample of measured row r into (row of A, B) or (row of C, D).
-    let raw_into = |r: usize, x_row: &mut dyn FnMut(usize, f64), u_row: &mut dyn FnMut(usize, f64)| {
-        for j in 0..n {
-            if c[(r, j)] != 0.0 {
-                x_row(j, c[(r, j)]);
-            }
-        }
-        for j in 0..m {
-            if d[(r, j)] != 0.0 {
-                match at_sample {
-                    None => u_row(j, d[(r, j)]),
-                    Some(l) => x_row(line0(l) + j, d[(r, j)]),
+    let raw_into =
+        |r: usize, x_row: &mut dyn FnMut(usize, f64), u_row: &mut dyn FnMut(usize, f64)| {
+            for j in 0..n {
+                if c[(r, j)] != 0.0 {
+                    x_row(j, c[(r, j)]);
                 }
             }
-        }
-    };
+            for j in 0..m {
+                if d[(r, j)] != 0.0 {
+                    match at_sample {
+                        None => u_row(j, d[(r, j)]),
+                        Some(l) => x_row(line0(l) + j, d[(r, j)]),
+                    }
+                }
+            }
+        };
     let est0 = n + lines * m;
     let ns = opts.estimate_delay_samples;
     let mut est_names = Vec::new();
@@ -480,7 +490,10 @@ pub fn discretise_controller(ctrl: &StateSpace, h: &[f64], t: f64) -> DiscreteSy
     reach.mask(&mut ad);
     reach.times(&pb).mask(&mut bd);
     pc.times(&reach).mask(&mut cd);
-    pc.times(&reach).times(&pb).or(&Pattern::of(d.as_ref())).mask(&mut ddm);
+    pc.times(&reach)
+        .times(&pb)
+        .or(&Pattern::of(d.as_ref()))
+        .mask(&mut ddm);
     DiscreteSystem {
         ss: StateSpace {
             a: ad,
@@ -497,7 +510,10 @@ pub fn discretise_controller(ctrl: &StateSpace, h: &[f64], t: f64) -> DiscreteSy
 }
 
 /// The w-plane system whose response at jν, ν = tan(ωT/2), is that of `sys` at z = e^{jωT}.
-pub fn w_plane(sys: &StateSpace, what: &'static str) -> Result<(Mat<f64>, Mat<f64>, Mat<f64>, Mat<f64>), ZError> {
+pub fn w_plane(
+    sys: &StateSpace,
+    what: &'static str,
+) -> Result<(Mat<f64>, Mat<f64>, Mat<f64>, Mat<f64>), ZError> {
     let n = sys.nx();
     let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
     let ipa = Mat::from_fn(n, n, |i, j| if i == j { 1.0 } else { 0.0 } + a[(i, j)]);
@@ -505,7 +521,8 @@ pub fn w_plane(sys: &StateSpace, what: &'static str) -> Result<(Mat<f64>, Mat<f6
     let lu = ipa.partial_piv_lu();
     let mut aw = lu.solve(&amd);
     let mut bw = lu.solve(b);
-    let finite = |m: &Mat<f64>| (0..m.nrows()).all(|i| (0..m.ncols()).all(|j| m[(i, j)].is_finite()));
+    let finite =
+        |m: &Mat<f64>| (0..m.nrows()).all(|i| (0..m.ncols()).all(|j| m[(i, j)].is_finite()));
     if !finite(&aw) || !finite(&bw) {
         return Err(ZError::NyquistPole(what));
     }
@@ -518,7 +535,10 @@ pub fn w_plane(sys: &StateSpace, what: &'static str) -> Result<(Mat<f64>, Mat<f6
     let mut cw = c * &i_aw;
     pc.times(&reach).mask(&mut cw);
     let mut dw = d - c * &bw;
-    pc.times(&reach).times(&pb).or(&Pattern::of(d.as_ref())).mask(&mut dw);
+    pc.times(&reach)
+        .times(&pb)
+        .or(&Pattern::of(d.as_ref()))
+        .mask(&mut dw);
     Ok((aw, bw, cw, dw))
 }
 
@@ -590,7 +610,11 @@ pub fn discrete_eigen(config: Config, cl: &DiscreteSystem) -> Result<ZEigenSumma
 /// Plant and controller connected at the seven break points, loops in `closed` closed: the
 /// discrete system from the seven demand injections to the seven computed demands (states:
 /// plant, then controller), as [`crate::control::closed_loop`] is in s.
-pub fn discrete_feedback(p: &DiscreteSystem, k: &DiscreteSystem, closed: &[LoopId]) -> DiscreteSystem {
+pub fn discrete_feedback(
+    p: &DiscreteSystem,
+    k: &DiscreteSystem,
+    closed: &[LoopId],
+) -> DiscreteSystem {
     let (pp, kk) = (&p.ss, &k.ss);
     let (n, nc) = (pp.nx(), kk.nx());
     let mut s = Mat::<f64>::zeros(7, 7);
@@ -622,8 +646,18 @@ pub fn discrete_feedback(p: &DiscreteSystem, k: &DiscreteSystem, closed: &[LoopI
         (false, true) => bot_x[(i - n, j)],
         (false, false) => bot_xi[(i - n, j - n)],
     });
-    let b = Mat::from_fn(nt, 7, |i, j| if i < n { b_top[(i, j)] } else { b_bot[(i - n, j)] });
-    let c = Mat::from_fn(7, nt, |i, j| if j < n { c_x[(i, j)] } else { c_xi[(i, j - n)] });
+    let b = Mat::from_fn(nt, 7, |i, j| {
+        if i < n {
+            b_top[(i, j)]
+        } else {
+            b_bot[(i - n, j)]
+        }
+    });
+    let c = Mat::from_fn(
+        7,
+        nt,
+        |i, j| if j < n { c_x[(i, j)] } else { c_xi[(i, j - n)] },
+    );
     let names: Vec<String> = ALL_LOOPS.iter().map(|l| l.name().to_string()).collect();
     DiscreteSystem {
         ss: StateSpace {
@@ -641,7 +675,13 @@ pub fn discrete_feedback(p: &DiscreteSystem, k: &DiscreteSystem, closed: &[LoopI
 }
 
 /// Plant and controller response scratch, P(jν), K(jν) and K·P.
-type Scratch = (ResponseScratch, ResponseScratch, Mat<c64>, Mat<c64>, Mat<c64>);
+type Scratch = (
+    ResponseScratch,
+    ResponseScratch,
+    Mat<c64>,
+    Mat<c64>,
+    Mat<c64>,
+);
 
 /// The discrete pieces of one case.
 pub struct DiscreteCaseModel {
@@ -685,7 +725,12 @@ impl DiscreteCaseModel {
             c: Mat::from_fn(rows.len(), p.nx(), |i, j| p.c[(rows[i], j)]),
             d: Mat::from_fn(rows.len(), p.nu(), |i, j| p.d[(rows[i], j)]) * &mix,
             states: p.states.clone(),
-            inputs: Names::new(ALL_LOOPS.iter().map(|l| format!("{}_demand", l.name())).collect()),
+            inputs: Names::new(
+                ALL_LOOPS
+                    .iter()
+                    .map(|l| format!("{}_demand", l.name()))
+                    .collect(),
+            ),
             outputs: ctrl.inputs.clone(),
             output_delay_s: vec![0.0; rows.len()],
         };
@@ -700,11 +745,23 @@ impl DiscreteCaseModel {
         let h = controller_steps(&ctrl, design.filter.notch_rad_s, t)?;
         let ctrl_d = discretise_controller(&ctrl, &h, t);
         let (aw, bw, cw, dw) = w_plane(&plant_d.ss, "plant")?;
-        let plant_resp = BlockResponse::new(aw.as_ref(), bw.as_ref(), cw.as_ref(), dw.as_ref(), &vec![0.0; cw.nrows()]);
+        let plant_resp = BlockResponse::new(
+            aw.as_ref(),
+            bw.as_ref(),
+            cw.as_ref(),
+            dw.as_ref(),
+            &vec![0.0; cw.nrows()],
+        );
         let nc = ctrl.nx();
         let ka = Mat::from_fn(nc, nc, |i, j| 0.5 * h[i] * ctrl.a[(i, j)]);
         let kb = Mat::from_fn(nc, ctrl.nu(), |i, j| 0.5 * h[i] * ctrl.b[(i, j)]);
-        let ctrl_resp = BlockResponse::new(ka.as_ref(), kb.as_ref(), ctrl.c.as_ref(), ctrl.d.as_ref(), &[0.0; 7]);
+        let ctrl_resp = BlockResponse::new(
+            ka.as_ref(),
+            kb.as_ref(),
+            ctrl.c.as_ref(),
+            ctrl.d.as_ref(),
+            &[0.0; 7],
+        );
         let scratch = RefCell::new((
             plant_resp.scratch(),
             ctrl_resp.scratch(),
@@ -839,18 +896,32 @@ pub fn analyze_case_z(
     for m in &v.flex.modes {
         let w = m.frequency_rad_s * v.flex.frequency_scale;
         let s = c64::new(-m.damping * w, w * (1.0 - m.damping * m.damping).sqrt());
-        let z = c64::new((s.re * t).exp() * (s.im * t).cos(), (s.re * t).exp() * (s.im * t).sin());
+        let z = c64::new(
+            (s.re * t).exp() * (s.im * t).cos(),
+            (s.re * t).exp() * (s.im * t).sin(),
+        );
         resonances.push(s_equivalent(z, t));
     }
     if let Ok(p) = crate::linalg::eigenvalues(model.controller.ss.a.as_ref()) {
-        resonances.extend(p.iter().map(|z| s_equivalent(*z, t)).filter(|s| s.re.is_finite()));
+        resonances.extend(
+            p.iter()
+                .map(|z| s_equivalent(*z, t))
+                .filter(|s| s.re.is_finite()),
+        );
     }
     let w_nyq = zopts.nyquist_rad_s();
     // The grid stops just short of π/T, where tan(ωT/2) is infinite; the crossing there is
     // checked from L(−1) itself.
     let w_top = opts.w_max_rad_s.min(w_nyq * (1.0 - 1e-6));
-    let reaches_nyquist = opts.w_max_rad_s >= w_top && w_top < opts.w_max_rad_s.max(w_nyq) && opts.w_max_rad_s >= w_nyq * (1.0 - 1e-6);
-    let grid = analysis_grid(opts.w_min_rad_s, w_top, opts.per_decade, &merge_resonances(resonances));
+    let reaches_nyquist = opts.w_max_rad_s >= w_top
+        && w_top < opts.w_max_rad_s.max(w_nyq)
+        && opts.w_max_rad_s >= w_nyq * (1.0 - 1e-6);
+    let grid = analysis_grid(
+        opts.w_min_rad_s,
+        w_top,
+        opts.per_decade,
+        &merge_resonances(resonances),
+    );
     let flex_lo = v
         .flex
         .modes
@@ -932,7 +1003,11 @@ mod tests {
 
     fn dense_response(s: &StateSpace, z: c64) -> c64 {
         let n = s.nx();
-        let m = Mat::<c64>::from_fn(n, n, |i, j| if i == j { z } else { c64::new(0.0, 0.0) } - c64::new(s.a[(i, j)], 0.0));
+        let m = Mat::<c64>::from_fn(
+            n,
+            n,
+            |i, j| if i == j { z } else { c64::new(0.0, 0.0) } - c64::new(s.a[(i, j)], 0.0),
+        );
         let b = Mat::<c64>::from_fn(n, 1, |i, _| c64::new(s.b[(i, 0)], 0.0));
         let x = m.partial_piv_lu().solve(&b);
         let mut acc = c64::new(s.d[(0, 0)], 0.0);
@@ -968,7 +1043,10 @@ mod tests {
                 }
                 let want = zd * (z * (1.0 - ef) + c64::new(ef - e, 0.0)) / (z - c64::new(e, 0.0));
                 let got = dense_response(&sys.ss, z);
-                assert!((got - want).norm() < 1e-13, "τ={tau} w={w}: {got:?} vs {want:?}");
+                assert!(
+                    (got - want).norm() < 1e-13,
+                    "τ={tau} w={w}: {got:?} vs {want:?}"
+                );
             }
         }
     }
@@ -977,8 +1055,26 @@ mod tests {
     fn whole_sample_delay_is_a_power_of_z() {
         let plant = siso(&[&[0.0, 1.0], &[-4.0, -0.4]], &[0.0, 4.0], &[1.0, 0.0], 0.0);
         let t = 0.05;
-        let base = discretise_plant(&plant, &[], &SampledOptions { sample_period_s: t, input_delay_s: 0.0, estimate_delay_samples: 0 }).unwrap();
-        let del = discretise_plant(&plant, &[], &SampledOptions { sample_period_s: t, input_delay_s: 3.0 * t, estimate_delay_samples: 0 }).unwrap();
+        let base = discretise_plant(
+            &plant,
+            &[],
+            &SampledOptions {
+                sample_period_s: t,
+                input_delay_s: 0.0,
+                estimate_delay_samples: 0,
+            },
+        )
+        .unwrap();
+        let del = discretise_plant(
+            &plant,
+            &[],
+            &SampledOptions {
+                sample_period_s: t,
+                input_delay_s: 3.0 * t,
+                estimate_delay_samples: 0,
+            },
+        )
+        .unwrap();
         assert_eq!(del.ss.nx(), 2 + 3);
         for w in [0.2, 2.0, 40.0] {
             let z = c64::new((w * t).cos(), (w * t).sin());
@@ -1000,10 +1096,17 @@ mod tests {
             outputs: Names::new(vec!["y".into()]),
             output_delay_s: vec![0.0],
         };
-        let o = SampledOptions { sample_period_s: 0.1, input_delay_s: 0.0, estimate_delay_samples: 2 };
+        let o = SampledOptions {
+            sample_period_s: 0.1,
+            input_delay_s: 0.0,
+            estimate_delay_samples: 2,
+        };
         let sys = discretise_plant(&plant, &[0], &o).unwrap();
         assert_eq!(sys.ss.nx(), 2);
-        assert_eq!(sys.ss.states.as_slice(), &["y_z1".to_string(), "y_z2".to_string()]);
+        assert_eq!(
+            sys.ss.states.as_slice(),
+            &["y_z1".to_string(), "y_z2".to_string()]
+        );
         let z = c64::new(0.3f64.cos(), 0.3f64.sin());
         assert!((dense_response(&sys.ss, z) - c64::new(2.0, 0.0) / (z * z)).norm() < 1e-14);
     }
@@ -1017,14 +1120,26 @@ mod tests {
             0.1,
         );
         let t = 0.04;
-        let sys = discretise_plant(&plant, &[], &SampledOptions { sample_period_s: t, input_delay_s: 0.02, estimate_delay_samples: 0 }).unwrap();
+        let sys = discretise_plant(
+            &plant,
+            &[],
+            &SampledOptions {
+                sample_period_s: t,
+                input_delay_s: 0.02,
+                estimate_delay_samples: 0,
+            },
+        )
+        .unwrap();
         let (aw, bw, cw, dw) = w_plane(&sys.ss, "test").unwrap();
         let r = BlockResponse::new(aw.as_ref(), bw.as_ref(), cw.as_ref(), dw.as_ref(), &[0.0]);
         for w in [1e-3, 0.7, 2.0, 30.0, 78.0] {
             let z = c64::new((w * t).cos(), (w * t).sin());
             let want = dense_response(&sys.ss, z);
             let got = r.eval((w * t / 2.0).tan())[(0, 0)];
-            assert!((got - want).norm() <= 1e-12 * want.norm().max(1e-3), "w={w}: {got:?} vs {want:?}");
+            assert!(
+                (got - want).norm() <= 1e-12 * want.norm().max(1e-3),
+                "w={w}: {got:?} vs {want:?}"
+            );
         }
     }
 
@@ -1034,7 +1149,9 @@ mod tests {
         // the discrete response at e^{jωT} equals the continuous one at jω (= d).
         let (wn, zeta, depth, t) = (9.4, 0.5, 0.05, 0.04);
         let ctrl = StateSpace {
-            a: Mat::from_fn(2, 2, |i, j| [[0.0, 1.0], [-wn * wn, -2.0 * zeta * wn]][i][j]),
+            a: Mat::from_fn(2, 2, |i, j| {
+                [[0.0, 1.0], [-wn * wn, -2.0 * zeta * wn]][i][j]
+            }),
             b: Mat::from_fn(2, 1, |i, _| [0.0, 1.0][i]),
             c: Mat::from_fn(1, 2, |_, j| [0.0, 2.0 * zeta * wn * (depth - 1.0)][j]),
             d: Mat::from_fn(1, 1, |_, _| 1.0),
@@ -1053,20 +1170,54 @@ mod tests {
         assert!((dense_response(&plain.ss, z) - c64::new(depth, 0.0)).norm() > 1e-3);
         // Above Nyquist the pre-warp is refused, naming the option.
         let e = controller_steps(&ctrl, 100.0, t).unwrap_err().to_string();
-        assert!(e.starts_with("sample_period_s:") && e.contains("Nyquist"), "{e}");
+        assert!(
+            e.starts_with("sample_period_s:") && e.contains("Nyquist"),
+            "{e}"
+        );
     }
 
     #[test]
     fn options_are_validated_with_the_option_named() {
         let bad = |o: SampledOptions| o.validate().unwrap_err().to_string();
         let d = SampledOptions::default();
-        assert!(bad(SampledOptions { sample_period_s: 0.0, ..d.clone() }).starts_with("sample_period_s: expected a sampling period in (0, 1] s"));
-        assert!(bad(SampledOptions { sample_period_s: 40.0, ..d.clone() }).starts_with("sample_period_s:"));
-        assert!(bad(SampledOptions { input_delay_s: -0.01, ..d.clone() }).starts_with("input_delay_s: expected a computational delay ≥ 0 s"));
-        assert!(bad(SampledOptions { input_delay_s: 3.0, ..d.clone() }).contains("more than 50 sampling periods"));
-        assert!(bad(SampledOptions { estimate_delay_samples: 51, ..d.clone() }).starts_with("estimate_delay_samples:"));
-        assert_eq!(SampledOptions { input_delay_s: 0.08, ..d.clone() }.input_delay_split(), (2, 0.0));
-        let (k, f) = SampledOptions { input_delay_s: 0.05, ..d }.input_delay_split();
+        assert!(bad(SampledOptions {
+            sample_period_s: 0.0,
+            ..d.clone()
+        })
+        .starts_with("sample_period_s: expected a sampling period in (0, 1] s"));
+        assert!(bad(SampledOptions {
+            sample_period_s: 40.0,
+            ..d.clone()
+        })
+        .starts_with("sample_period_s:"));
+        assert!(bad(SampledOptions {
+            input_delay_s: -0.01,
+            ..d.clone()
+        })
+        .starts_with("input_delay_s: expected a computational delay ≥ 0 s"));
+        assert!(bad(SampledOptions {
+            input_delay_s: 3.0,
+            ..d.clone()
+        })
+        .contains("more than 50 sampling periods"));
+        assert!(bad(SampledOptions {
+            estimate_delay_samples: 51,
+            ..d.clone()
+        })
+        .starts_with("estimate_delay_samples:"));
+        assert_eq!(
+            SampledOptions {
+                input_delay_s: 0.08,
+                ..d.clone()
+            }
+            .input_delay_split(),
+            (2, 0.0)
+        );
+        let (k, f) = SampledOptions {
+            input_delay_s: 0.05,
+            ..d
+        }
+        .input_delay_split();
         assert_eq!(k, 1);
         assert!((f - 0.01).abs() < 1e-15);
     }
@@ -1075,7 +1226,10 @@ mod tests {
     fn s_equivalent_inverts_the_exponential() {
         let t = 0.04;
         let s = c64::new(-0.3, 12.0);
-        let z = c64::new((s.re * t).exp() * (s.im * t).cos(), (s.re * t).exp() * (s.im * t).sin());
+        let z = c64::new(
+            (s.re * t).exp() * (s.im * t).cos(),
+            (s.re * t).exp() * (s.im * t).sin(),
+        );
         let back = s_equivalent(z, t);
         assert!((back - s).norm() < 1e-12);
     }

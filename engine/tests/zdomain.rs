@@ -126,7 +126,10 @@ fn whole_sample_delay_is_exactly_a_phase_lag_of_the_loop() {
             for i in 0..7 {
                 for j in 0..7 {
                     let e = (l1[(i, j)] - l0[(i, j)] * rot).norm();
-                    assert!(e <= 1e-6 * scale, "T={t} w={w} ({i},{j}): {e:e} of {scale:e}");
+                    assert!(
+                        e <= 1e-6 * scale,
+                        "T={t} w={w} ({i},{j}): {e:e} of {scale:e}"
+                    );
                 }
             }
         }
