@@ -16,6 +16,7 @@ use disperse_engine::vehicle::{self, Vehicle};
 use serde_json::json;
 
 mod bench;
+mod report;
 mod simulate;
 mod sweep;
 
@@ -54,6 +55,9 @@ enum Command {
     /// Simulate the closed loop in time with the real RCS jet logic and pulse-width
     /// modulators, and measure the oscillation each RCS loop settles into.
     Simulate(simulate::SimulateArgs),
+    /// One self-contained HTML page summarising a results directory: tables, margin
+    /// histograms, parameter heatmaps, eigenvalue maps, Nichols charts of the worst cases.
+    Report(report::ReportArgs),
 }
 
 #[derive(clap::Args)]
@@ -936,6 +940,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sweep(args) => sweep::sweep(&args),
         Command::Bench(args) => bench::bench(&args),
         Command::Simulate(args) => simulate::run(&args),
+        Command::Report(args) => report::report(&args),
     }
 }
 

@@ -332,7 +332,18 @@ impl Dataset {
         }
         let builder = match columns {
             Some(cols) => {
-                let mask = ProjectionMask::columns(builder.parquet_schema(), cols.iter().copied());
+                // By root field, not `ProjectionMask::columns`: that one reads a name as a
+                // dotted path into nested groups, so `flight.qbar_psf` would select nothing.
+                let schema = builder.parquet_schema();
+                let roots: Vec<usize> = schema
+                    .root_schema()
+                    .get_fields()
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, f)| cols.contains(&f.name()))
+                    .map(|(i, _)| i)
+                    .collect();
+                let mask = ProjectionMask::roots(schema, roots);
                 builder.with_projection(mask)
             }
             None => builder,

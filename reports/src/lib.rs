@@ -6,5 +6,6 @@ pub mod export;
 pub mod manifest;
 pub mod plots;
 pub mod results;
+pub mod report;
 pub mod summary;
 pub mod timeseries;

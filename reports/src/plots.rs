@@ -51,11 +51,11 @@ pub struct LoopPlotData<'a> {
 type P = (f64, f64);
 
 const C_LOOP: &str = "#1f77b4";
-const C_CRIT: &str = "#d62728";
-const C_FRAME: &str = "#333333";
-const C_GRID: &str = "#dddddd";
+pub(crate) const C_CRIT: &str = "#d62728";
+pub(crate) const C_FRAME: &str = "#333333";
+pub(crate) const C_GRID: &str = "#dddddd";
 const C_GRID_MINOR: &str = "#f0f0f0";
-const C_TEXT_DIM: &str = "#555555";
+pub(crate) const C_TEXT_DIM: &str = "#555555";
 const C_CONTOUR: &str = "#8c8c8c";
 const MARKER_COLORS: [&str; 4] = ["#2ca02c", "#9467bd", "#8c564b", "#17becf"];
 const EXTRA_COLORS: [&str; 4] = ["#ff7f0e", "#e377c2", "#bcbd22", "#7f7f7f"];
@@ -213,14 +213,64 @@ const NIC_BOX: Rect = Rect {
 /// |L/(1+L)| = 0, ±3, ±6 dB around them, the overlays, and the markers at their
 /// (phase, gain).
 pub fn nichols_svg(d: &LoopPlotData) -> String {
+    nichols_with(d, &[])
+}
+
+/// Another response of the same loop drawn on a Nichols chart beside the main one (e.g. a
+/// dispersed case next to the nominal), without markers.
+#[derive(Clone, Copy, Debug)]
+pub struct Curve<'a> {
+    pub label: &'a str,
+    pub freq_rad_s: &'a [f64],
+    pub response: &'a [(f64, f64)],
+}
+
+const OTHER_COLORS: [&str; 4] = ["#9467bd", "#8c564b", "#e377c2", "#17becf"];
+
+/// [`nichols_svg`] with further curves of the same loop: each is unwrapped like the main
+/// one, then shifted by a whole number of turns to start on the main curve's branch; the
+/// axes cover all of them.
+pub fn nichols_overlay_svg(d: &LoopPlotData, others: &[Curve]) -> String {
+    nichols_with(d, others)
+}
+
+fn nichols_with(d: &LoopPlotData, others: &[Curve]) -> String {
     let s = series(d);
     let n = s.db.len();
     let ok = |i: usize| s.db[i].is_finite() && s.ph[i].is_finite();
     let bx = NIC_BOX;
+    let main_p0 = (0..n).find(|&i| ok(i)).map(|i| s.ph[i]);
+    let other_pts: Vec<Vec<Option<P>>> = others
+        .iter()
+        .map(|c| {
+            let o = series(&LoopPlotData {
+                title: "",
+                freq_rad_s: c.freq_rad_s,
+                response: c.response,
+                markers: &[],
+                extra: &[],
+            });
+            let first = (0..o.db.len()).find(|&i| o.db[i].is_finite() && o.ph[i].is_finite());
+            let shift = match (first, main_p0) {
+                (Some(i), Some(p0)) => -360.0 * ((o.ph[i] - p0) / 360.0).round(),
+                _ => 0.0,
+            };
+            (0..o.db.len())
+                .map(|i| {
+                    (o.db[i].is_finite() && o.ph[i].is_finite()).then(|| (o.ph[i] + shift, o.db[i]))
+                })
+                .collect()
+        })
+        .collect();
 
     // Phase range: whole multiples of 360°.
-    let (mut plo, mut phi) =
-        finite_min_max((0..n).filter(|&i| ok(i)).map(|i| s.ph[i])).unwrap_or((-270.0, -90.0));
+    let (mut plo, mut phi) = finite_min_max(
+        (0..n)
+            .filter(|&i| ok(i))
+            .map(|i| s.ph[i])
+            .chain(other_pts.iter().flatten().flatten().map(|p| p.0)),
+    )
+    .unwrap_or((-270.0, -90.0));
     plo = 360.0 * (plo / 360.0 + 1e-9).floor();
     phi = 360.0 * (phi / 360.0 - 1e-9).ceil();
     if phi - plo < 360.0 {
@@ -253,6 +303,7 @@ pub fn nichols_svg(d: &LoopPlotData) -> String {
         .filter(|&i| ok(i))
         .map(|i| s.db[i])
         .chain(overlays.iter().flatten().flatten().map(|p| p.1))
+        .chain(other_pts.iter().flatten().flatten().map(|p| p.1))
         .map(|g| g.clamp(-DB_RANGE_LIMIT, DB_RANGE_LIMIT));
     let (glo, ghi) = finite_min_max(gains).unwrap_or((-20.0, 20.0));
     let (glo, ghi) = widen(glo.min(0.0), ghi.max(0.0), 40.0);
@@ -368,6 +419,22 @@ pub fn nichols_svg(d: &LoopPlotData) -> String {
         );
     }
 
+    // Other responses of the loop, under the main one.
+    for (k, op) in other_pts.iter().enumerate() {
+        let color = OTHER_COLORS[k % OTHER_COLORS.len()];
+        let pts: Vec<Option<P>> = op
+            .iter()
+            .map(|p| p.and_then(|(ph, g)| px(xa.map(ph), ya.map(g), &bx)))
+            .collect();
+        let runs = clip_path(&decimate(&pts, MAX_POINTS), &bx);
+        curve(
+            &mut o,
+            &runs,
+            &format!(r#"class="other" stroke="{color}" stroke-width="1.4""#),
+        );
+        arrowheads(&mut o, &runs, 2, color, &bx);
+    }
+
     // The loop.
     let pts: Vec<Option<P>> = (0..n)
         .map(|i| {
@@ -421,6 +488,13 @@ pub fn nichols_svg(d: &LoopPlotData) -> String {
         Sym::Line(C_CONTOUR, Some("4 3")),
         "closed-loop gain |L/(1+L)| contours 0, ±3, ±6 dB",
     );
+    for (k, c) in others.iter().enumerate() {
+        lg.entry(
+            &mut o,
+            Sym::Line(OTHER_COLORS[k % OTHER_COLORS.len()], None),
+            c.label,
+        );
+    }
     legend_tail(&mut o, &mut lg, d, &placed);
     o.push_str("</svg>\n");
     o
@@ -1147,7 +1221,7 @@ fn bode_layout_of(s: &Series) -> BodeLayout {
 }
 
 /// The smallest of 1, 2, 5 × 10^k not below `x`.
-fn nice125(x: f64) -> f64 {
+pub(crate) fn nice125(x: f64) -> f64 {
     if !(x.is_finite() && x > 0.0) {
         return 1.0;
     }
@@ -1326,7 +1400,7 @@ fn clip_path(pts: &[Option<P>], r: &Rect) -> Vec<Vec<P>> {
 // ---------------------------------------------------------------------------------------
 
 /// XML-escaped text, without the characters XML 1.0 forbids.
-fn esc(s: &str) -> String {
+pub(crate) fn esc(s: &str) -> String {
     let mut o = String::with_capacity(s.len());
     for ch in s.chars() {
         match ch {
@@ -1344,7 +1418,7 @@ fn esc(s: &str) -> String {
 }
 
 /// A coordinate rounded to 0.1 px ("12", "12.3", never "-0").
-fn c1(v: f64) -> String {
+pub(crate) fn c1(v: f64) -> String {
     tenths(if v.is_finite() {
         (v * 10.0).round() as i64
     } else {
@@ -1363,7 +1437,7 @@ fn tenths(t: i64) -> String {
 }
 
 /// A tick value: integer or up to 3 decimals, with a typographic minus.
-fn fmt_num(v: f64) -> String {
+pub(crate) fn fmt_num(v: f64) -> String {
     let v = if v.abs() < 1e-9 { 0.0 } else { v };
     let s = if (v - v.round()).abs() < 1e-9 {
         format!("{}", v.round() as i64)
