@@ -230,9 +230,8 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
         if missing > 0 {
             let _ = write!(
                 pg.o,
-                "<li><b>{} of {} without results</b> (not run, or in shards not present).</li>",
-                plural(missing, "case"),
-                a.cases_total
+                "<li><b>{missing} of {} without results</b> (not run, or in shards not present).</li>",
+                plural(a.cases_total, "case")
             );
         }
         for g in &a.gaps {
@@ -644,7 +643,7 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
     for n in &r.notes {
         pg.p(n);
     }
-    if r.charts.is_empty() {
+    if r.charts.is_empty() && r.notes.is_empty() {
         pg.p("No loop responses could be recomputed (see the warnings at the top).");
     }
     pg.o.push_str(r#"<div class="grid">"#);
