@@ -23,7 +23,7 @@
 //!   gain margins of that loop, recomputed by the caller (the dataset stores no responses;
 //!   see [`Recomputed`]), with the −1/N(a) locus on the RCS loops.
 //!
-//! Memory: the accumulators have a fixed size (about 2 MB per thread for the histograms, a
+//! Memory: the accumulators have a fixed size (about 5 MB per thread for the histograms, a
 //! few MB for the heatmap grids of 24 parameters); one batch's parts per thread are in
 //! memory while they are folded.
 
@@ -179,6 +179,7 @@ h3{font-size:15px;margin:18px 0 6px}
 table{border-collapse:collapse;margin:6px 0 12px;background:#fff}
 th,td{border:1px solid #ccc;padding:3px 7px;text-align:left;vertical-align:top}
 th{background:#eef1f5;font-weight:bold}
+div.wide{overflow-x:auto;max-width:100%}
 td.n{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
 .alert{border:2px solid #d62728;background:#fdecea;padding:8px 14px;margin:12px 0}
 .alert h2{border:none;margin:4px 0;color:#a11}
@@ -433,7 +434,7 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
         ("gm", "smallest finite upper gain margin over all loops and configurations", &a.worst_gm),
     ] {
         let _ = writeln!(pg.o, "<h3>By {}</h3>", esc(label));
-        pg.o.push_str("<table>");
+        pg.o.push_str(r#"<div class="wide"><table>"#);
         let mut head: Vec<&str> = vec![
             "rank",
             "case_id",
@@ -470,7 +471,7 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
             }
             pg.o.push_str("</tr>\n");
         }
-        pg.o.push_str("</table>\n");
+        pg.o.push_str("</table></div>\n");
     }
     let _ = writeln!(
         pg.o,
@@ -696,7 +697,7 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
     pg.o.push_str("<ul>");
     for s in [
         "Read with the dataset reader: every part is checked against its manifest (length, SHA-256, rows, columns) before use; only listed parts count.",
-        "Histograms: fine fixed bins (phase margin 0.1° over ±180°; gain margins 0.05 dB over 0…200 dB and −200…0 dB; flex gain margin 0.05 dB over −100…200 dB; delay margin 0.01 decade over 0.1 ms…1000 s), merged for display over the occupied range. Minima in the tables are exact, not binned.",
+        "Histograms: fine fixed bins (phase margin 0.02° over ±180°; gain margins 0.02 dB over 0…200 dB and −200…0 dB; flex gain margin 0.05 dB over −100…200 dB; delay margin 0.002 decade over 0.1 ms…1000 s), merged for display over the occupied range. Minima in the tables are exact, not binned.",
         "Heatmaps: per case, the worst phase margin (smallest pm_deg over every loop and configuration) and the worst upper gain margin (smallest finite gm_high_db). Failed cases are crossed, not coloured.",
         "Eigenvalue maps: all stored eigenvalues (Im ≥ 0) except neutral ones, binned over asinh(Re/0.01) and asinh(Im/0.01) within Re ∈ [−10⁴, 10²], Im ∈ [0, 10⁴] 1/s; the count outside is in the table.",
         "Nichols charts: the dataset stores no responses, so the nominal case and each loop's worst-PM and worst-GM cases are re-analysed from the spec and vehicle in the manifest with the sweep's analysis options; the −1/N(a) locus of the RCS loops is the nominal jet logic's describing function at the nominal crossover frequency.",

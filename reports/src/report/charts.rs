@@ -109,6 +109,18 @@ fn ticks(lo: f64, hi: f64, n: f64) -> Vec<f64> {
     out
 }
 
+/// A count axis label: 750, 20k, 1.5M.
+fn count_label(v: f64) -> String {
+    let (x, unit) = if v >= 1e6 {
+        (v / 1e6, "M")
+    } else if v >= 1e4 {
+        (v / 1e3, "k")
+    } else {
+        (v, "")
+    };
+    format!("{}{unit}", fmt_num((x * 100.0).round() / 100.0))
+}
+
 /// A short number: 3 significant digits, scientific outside 1e-3..1e5.
 pub fn short(v: f64) -> String {
     if v == f64::INFINITY {
@@ -213,7 +225,7 @@ pub fn histogram_svg(title: &str, def: &MetricDef, m: &MetricAgg) -> String {
             c1(H_X1),
             c1(y)
         );
-        text(&mut o, H_X0 - 4.0, y + 3.0, "end", 9.0, &fmt_num(t));
+        text(&mut o, H_X0 - 4.0, y + 3.0, "end", 9.0, &count_label(t));
     }
     if let (Some(first), Some(last)) = (bins.first(), bins.last()) {
         let (lo, hi) = (first.0, last.1);

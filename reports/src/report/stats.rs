@@ -228,7 +228,7 @@ pub const MARGIN_METRICS: [MetricDef; 5] = [
         scale: Scale::Linear,
         lo: -180.0,
         hi: 180.0,
-        fine: 0.1,
+        fine: 0.02,
     },
     MetricDef {
         column: "gm_high_db",
@@ -238,7 +238,7 @@ pub const MARGIN_METRICS: [MetricDef; 5] = [
         scale: Scale::Linear,
         lo: 0.0,
         hi: 200.0,
-        fine: 0.05,
+        fine: 0.02,
     },
     MetricDef {
         column: "gm_low_db",
@@ -248,7 +248,7 @@ pub const MARGIN_METRICS: [MetricDef; 5] = [
         scale: Scale::Linear,
         lo: -200.0,
         hi: 0.0,
-        fine: 0.05,
+        fine: 0.02,
     },
     MetricDef {
         column: "dm_s",
@@ -258,7 +258,7 @@ pub const MARGIN_METRICS: [MetricDef; 5] = [
         scale: Scale::Log10,
         lo: -4.0,
         hi: 3.0,
-        fine: 0.01,
+        fine: 0.002,
     },
     MetricDef {
         column: "flex_gm_db",
