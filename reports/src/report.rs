@@ -566,7 +566,7 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
             let mut order: Vec<(f64, usize)> = grids
                 .iter()
                 .enumerate()
-                .filter(|(_, g)| g.counts.iter().any(|&c| c > 0))
+                .filter(|(_, g)| g.cells.iter().any(|c| c.count > 0))
                 .map(|(p, g)| (g.eta_squared_adjusted(), p))
                 .collect();
             order.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));

@@ -15,7 +15,8 @@ use arrow_array::{Array, BooleanArray, Float64Array, RecordBatch, StringArray, U
 use disperse_engine::control::{Config, LoopId, CONFIGS};
 
 use super::stats::{
-    bin, keep, merge_extreme, Corr, Extreme, Grid2, MetricAgg, PairGrid, TopK, MARGIN_METRICS,
+    bin, keep, merge_extreme, Corr, Edges, Extreme, Grid2, MetricAgg, PairGrid, TopK,
+    MARGIN_METRICS,
 };
 use crate::dataset::{Dataset, DatasetError, TablePart};
 
@@ -318,6 +319,14 @@ struct Fold {
     worst_gm: TopK<CaseWorst>,
     no_pm_cases: u64,
     inf_gm_cases: u64,
+    /// Cell edges of the eigenvalue grids in Re and Im (1/s).
+    eig_x: Edges,
+    eig_y: Edges,
+}
+
+/// slog⁻¹.
+fn unslog(u: f64) -> f64 {
+    u.sinh() * EIG_PIVOT
 }
 
 impl Fold {
@@ -378,6 +387,8 @@ impl Fold {
             worst_gm: TopK::new(WORST_CASES),
             no_pm_cases: 0,
             inf_gm_cases: 0,
+            eig_x: Edges::new(slog(EIG_RE.0), slog(EIG_RE.1), EIG_NX, unslog),
+            eig_y: Edges::new(slog(EIG_IM.0), slog(EIG_IM.1), EIG_NY, unslog),
         }
     }
 
@@ -422,31 +433,41 @@ impl Fold {
     }
 }
 
-/// Indices of (config, loop) names into [`loop_keys`] and [`cycle_keys`].
+/// Indices of (config, loop) names into [`loop_keys`] and [`cycle_keys`], looked up
+/// without allocating.
 struct KeyIndex {
-    loops: HashMap<(String, String), usize>,
-    cycles: HashMap<(String, String), usize>,
-    configs: HashMap<String, usize>,
+    /// By configuration index (in `CONFIGS`) and loop index (in `ALL_LOOPS`).
+    loops: [[Option<usize>; 7]; 3],
+    cycles: [[Option<usize>; 7]; 3],
 }
 
 impl KeyIndex {
     fn new() -> KeyIndex {
-        let names = |keys: Vec<(Config, LoopId)>| {
-            keys.into_iter()
-                .enumerate()
-                .map(|(i, (c, l))| ((c.name().to_owned(), l.name().to_owned()), i))
-                .collect()
+        let table = |keys: Vec<(Config, LoopId)>| {
+            let mut t = [[None; 7]; 3];
+            for (i, (c, l)) in keys.into_iter().enumerate() {
+                t[config_index(c)][l.index()] = Some(i);
+            }
+            t
         };
         KeyIndex {
-            loops: names(loop_keys()),
-            cycles: names(cycle_keys()),
-            configs: CONFIGS
-                .iter()
-                .enumerate()
-                .map(|(i, c)| (c.name().to_owned(), i))
-                .collect(),
+            loops: table(loop_keys()),
+            cycles: table(cycle_keys()),
         }
     }
+
+    fn get(t: &[[Option<usize>; 7]; 3], config: &str, lp: &str) -> Option<usize> {
+        let c = CONFIGS.iter().position(|c| c.name() == config)?;
+        t[c][LoopId::from_name(lp)?.index()]
+    }
+
+    fn config(&self, name: &str) -> Option<usize> {
+        CONFIGS.iter().position(|c| c.name() == name)
+    }
+}
+
+fn config_index(c: Config) -> usize {
+    CONFIGS.iter().position(|&x| x == c).expect("listed")
 }
 
 /// What one batch knows about each of its cases while it is folded.
@@ -521,9 +542,9 @@ fn fold_batch(
                 .collect::<Result<Vec<_>, _>>()?;
             for i in 0..b.num_rows() {
                 let k = id.value(i);
-                let key = (cfg.value(i).to_owned(), lp.value(i).to_owned());
-                let Some(&li) = keys.loops.get(&key) else {
-                    return Err(bad_value(ds, part, "configuration and loop", &format!("{} {}", key.0, key.1)));
+                let Some(li) = KeyIndex::get(&keys.loops, cfg.value(i), lp.value(i)) else {
+                    let key = format!("{} {}", cfg.value(i), lp.value(i));
+                    return Err(bad_value(ds, part, "configuration and loop", &key));
                 };
                 let agg = &mut f.loops[li];
                 agg.rows += 1;
@@ -570,9 +591,9 @@ fn fold_batch(
             let dgm = col::<Float64Array>(&b, "df_gain_margin_db", part, ds)?;
             for i in 0..b.num_rows() {
                 let k = id.value(i);
-                let key = (cfg.value(i).to_owned(), lp.value(i).to_owned());
-                let Some(&ci) = keys.cycles.get(&key) else {
-                    return Err(bad_value(ds, part, "configuration and RCS loop", &format!("{} {}", key.0, key.1)));
+                let Some(ci) = KeyIndex::get(&keys.cycles, cfg.value(i), lp.value(i)) else {
+                    let key = format!("{} {}", cfg.value(i), lp.value(i));
+                    return Err(bad_value(ds, part, "configuration and RCS loop", &key));
                 };
                 let a = &mut f.cycles[ci];
                 a.rows += 1;
@@ -613,7 +634,7 @@ fn fold_batch(
                     Some((start, ci)) if cfg.value(i) == cfg.value(start) => ci,
                     _ => {
                         let name = cfg.value(i);
-                        let Some(&ci) = keys.configs.get(name) else {
+                        let Some(ci) = keys.config(name) else {
                             return Err(bad_value(ds, part, "configuration", name));
                         };
                         last = Some((i, ci));
@@ -627,7 +648,10 @@ fn fold_batch(
                     continue;
                 }
                 let (x, y) = (re.value(i), im.value(i));
-                e.grid.add(slog(x), slog(y));
+                match (f.eig_x.bin(x), f.eig_y.bin(y)) {
+                    (Some(bx), Some(by)) => e.grid.counts[by * EIG_NX + bx] += 1,
+                    _ => e.grid.outside += 1,
+                }
                 keep(&mut e.max_re, x, id.value(i), true);
             }
         }

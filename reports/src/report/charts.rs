@@ -319,11 +319,10 @@ pub fn heatmap_svg(
     open(&mut o, M_W, M_H, title, "heat");
     text(&mut o, M_W / 2.0, 16.0, "middle", 11.0, title);
     let vals: Vec<f64> = g
-        .counts
+        .cells
         .iter()
-        .zip(&g.min)
-        .filter(|(&c, _)| c > 0)
-        .map(|(_, &v)| v)
+        .filter(|c| c.count > 0)
+        .map(|c| c.min)
         .collect();
     let vlo = vals.iter().copied().fold(f64::INFINITY, f64::min);
     let vhi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -341,8 +340,8 @@ pub fn heatmap_svg(
         for i in 0..n {
             let cell = j * n + i;
             let (x, y) = (M_X0 + i as f64 * cw, M_Y1 - (j + 1) as f64 * ch);
-            if g.counts[cell] > 0 {
-                rect_path(&mut paths[level(g.min[cell]).min(LEVELS - 1)], x, y, cw, ch);
+            if g.cells[cell].count > 0 {
+                rect_path(&mut paths[level(g.cells[cell].min).min(LEVELS - 1)], x, y, cw, ch);
             }
             if failed.get(cell).is_some_and(|&f| f > 0) {
                 let _ = write!(

@@ -317,6 +317,63 @@ impl Grid2 {
     }
 }
 
+/// Bins of equal width in a monotone coordinate u(v), found from their edges in v (no
+/// transcendental function per value): a table indexed by the top 16 bits of the value's
+/// order-preserving bit pattern (sign, exponent, 4 mantissa bits: 1/16 of an octave) gives
+/// the first candidate bin, and a short forward scan over the edges finds the bin.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Edges {
+    /// n + 1 increasing edges in v.
+    pub v: Vec<f64>,
+    start: Vec<u16>,
+}
+
+/// A u64 that orders like the f64 (−0 just below +0; NaN is never asked for).
+fn order_key(x: f64) -> u64 {
+    let b = x.to_bits();
+    if b >> 63 == 1 {
+        !b
+    } else {
+        b | (1 << 63)
+    }
+}
+
+impl Edges {
+    /// `n` (< 65536) bins equal in u over [u0, u1]; `inverse` maps u back to v.
+    pub fn new(u0: f64, u1: f64, n: usize, inverse: impl Fn(f64) -> f64) -> Edges {
+        assert!(n > 0 && n < u16::MAX as usize, "bins must fit the table");
+        let v: Vec<f64> = (0..=n)
+            .map(|i| inverse(u0 + (u1 - u0) * i as f64 / n as f64))
+            .collect();
+        let start = (0..1u64 << 16)
+            .map(|p| {
+                // The smallest value whose key has this prefix.
+                let key = p << 48;
+                let bits = if key >> 63 == 1 { key & !(1 << 63) } else { !key };
+                let x = f64::from_bits(bits);
+                if x.is_nan() {
+                    return 0;
+                }
+                v.partition_point(|&e| e <= x).saturating_sub(1).min(n - 1) as u16
+            })
+            .collect();
+        Edges { v, start }
+    }
+
+    /// The bin of `x` (the top edge in the last bin), `None` outside or NaN.
+    pub fn bin(&self, x: f64) -> Option<usize> {
+        let n = self.v.len() - 1;
+        if !(x >= self.v[0] && x <= self.v[n]) {
+            return None;
+        }
+        let mut i = self.start[(order_key(x) >> 48) as usize] as usize;
+        while i + 1 < n && self.v[i + 1] <= x {
+            i += 1;
+        }
+        Some(i)
+    }
+}
+
 /// The bin of `v` among `n` equal bins over `range` (the upper edge in the last bin); a
 /// degenerate range puts everything in the middle bin.
 pub fn bin(v: f64, range: (f64, f64), n: usize) -> Option<usize> {
@@ -330,39 +387,52 @@ pub fn bin(v: f64, range: (f64, f64), n: usize) -> Option<usize> {
     Some((((v - lo) / (hi - lo)) * n as f64).floor().min(n as f64 - 1.0) as usize)
 }
 
+/// One cell of a parameter-pair grid (kept together: one cache line per update).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairCell {
+    pub count: u32,
+    /// The worst (smallest) value in the cell; +∞ when empty.
+    pub min: f64,
+    pub sum: f64,
+    pub sum_sq: f64,
+}
+
 /// Per cell of a parameter-pair grid: cases, the worst (smallest) value of a per-case
 /// metric, and the sums behind the cell means.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PairGrid {
-    pub counts: Vec<u32>,
-    pub min: Vec<f64>,
-    pub sum: Vec<f64>,
-    pub sum_sq: Vec<f64>,
+    pub cells: Vec<PairCell>,
 }
 
 impl PairGrid {
     pub fn new(cells: usize) -> PairGrid {
         PairGrid {
-            counts: vec![0; cells],
-            min: vec![f64::INFINITY; cells],
-            sum: vec![0.0; cells],
-            sum_sq: vec![0.0; cells],
+            cells: vec![
+                PairCell {
+                    count: 0,
+                    min: f64::INFINITY,
+                    sum: 0.0,
+                    sum_sq: 0.0,
+                };
+                cells
+            ],
         }
     }
 
     pub fn add(&mut self, cell: usize, v: f64) {
-        self.counts[cell] += 1;
-        self.min[cell] = self.min[cell].min(v);
-        self.sum[cell] += v;
-        self.sum_sq[cell] += v * v;
+        let c = &mut self.cells[cell];
+        c.count += 1;
+        c.min = c.min.min(v);
+        c.sum += v;
+        c.sum_sq += v * v;
     }
 
     pub fn merge(&mut self, o: &PairGrid) {
-        for c in 0..self.counts.len() {
-            self.counts[c] += o.counts[c];
-            self.min[c] = self.min[c].min(o.min[c]);
-            self.sum[c] += o.sum[c];
-            self.sum_sq[c] += o.sum_sq[c];
+        for (a, b) in self.cells.iter_mut().zip(&o.cells) {
+            a.count += b.count;
+            a.min = a.min.min(b.min);
+            a.sum += b.sum;
+            a.sum_sq += b.sum_sq;
         }
     }
 
@@ -371,8 +441,8 @@ impl PairGrid {
     /// means explain (0: the pair tells nothing about the metric, 1: everything), without
     /// the bias of sparse cells (n cases in n cells would give η² = 1).
     pub fn eta_squared_adjusted(&self) -> f64 {
-        let n: f64 = self.counts.iter().map(|&c| c as f64).sum();
-        let k = self.counts.iter().filter(|&&c| c > 0).count() as f64;
+        let n: f64 = self.cells.iter().map(|c| c.count as f64).sum();
+        let k = self.cells.iter().filter(|c| c.count > 0).count() as f64;
         if n <= k {
             return 0.0;
         }
@@ -382,25 +452,24 @@ impl PairGrid {
     /// The correlation ratio η²: the share of the variance of the metric that the cell
     /// means explain.
     pub fn eta_squared(&self) -> f64 {
-        let n: f64 = self.counts.iter().map(|&c| c as f64).sum();
+        let n: f64 = self.cells.iter().map(|c| c.count as f64).sum();
         if n < 2.0 {
             return 0.0;
         }
-        let total: f64 = self.sum.iter().sum();
-        let total_sq: f64 = self.sum_sq.iter().sum();
+        let total: f64 = self.cells.iter().map(|c| c.sum).sum();
+        let total_sq: f64 = self.cells.iter().map(|c| c.sum_sq).sum();
         let mean = total / n;
         let ss_total = total_sq - n * mean * mean;
         if ss_total <= 1e-12 * total_sq.abs().max(1e-300) {
             return 0.0;
         }
         let ss_between: f64 = self
-            .counts
+            .cells
             .iter()
-            .zip(&self.sum)
-            .filter(|(&c, _)| c > 0)
-            .map(|(&c, &s)| {
-                let m = s / c as f64;
-                c as f64 * (m - mean) * (m - mean)
+            .filter(|c| c.count > 0)
+            .map(|c| {
+                let m = c.sum / c.count as f64;
+                c.count as f64 * (m - mean) * (m - mean)
             })
             .sum();
         (ss_between / ss_total).clamp(0.0, 1.0)
@@ -549,6 +618,24 @@ mod tests {
         a.merge(&b);
         let keys: Vec<f64> = a.items.iter().map(|e| e.0).collect();
         assert_eq!(keys, vec![0.5, 1.0, 2.0]);
+    }
+
+    #[test]
+    fn edges_bin_like_the_coordinate_they_invert() {
+        let (p, n) = (0.01f64, 480);
+        let (u0, u1) = ((-1.0e4f64 / p).asinh(), (1.0e2f64 / p).asinh());
+        let e = Edges::new(u0, u1, n, |u| u.sinh() * p);
+        for x in [-9999.0, -123.4, -1.0, -0.0123, -0.0, 0.0, 1e-5, 0.5, 99.9, 100.0] {
+            assert_eq!(e.bin(x), bin((x / p).asinh(), (u0, u1), n), "{x}");
+        }
+        // Every value between two edges falls in the bin they bound.
+        for i in 0..n {
+            let mid = 0.5 * (e.v[i] + e.v[i + 1]);
+            assert_eq!(e.bin(mid), Some(i));
+            assert_eq!(e.bin(e.v[i]), Some(i));
+        }
+        assert_eq!(e.bin(-2.0e4), None);
+        assert_eq!(e.bin(f64::NAN), None);
     }
 
     #[test]
