@@ -45,7 +45,10 @@ fn main() -> Result<()> {
     let copies: u64 = copies.parse().context("COPIES must be a whole number")?;
     let ds = Dataset::open(&src)?;
     if ds.manifests.len() != 1 || ds.shard_count != 1 {
-        bail!("{}: replicate a single-run (unsharded) dataset", src.display());
+        bail!(
+            "{}: replicate a single-run (unsharded) dataset",
+            src.display()
+        );
     }
     if dst.exists() {
         bail!("{}: already exists", dst.display());
@@ -64,10 +67,7 @@ fn main() -> Result<()> {
                 .context("listed part")?;
             let batches = ds.read_part(part, None)?;
             let schema = ds.schema(&f.table);
-            tables.push((
-                f.table.clone(),
-                arrow_select_concat(&schema, &batches)?,
-            ));
+            tables.push((f.table.clone(), arrow_select_concat(&schema, &batches)?));
         }
         source.push((p, tables));
     }

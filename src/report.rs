@@ -203,9 +203,9 @@ fn recompute(ds: &Dataset, agg: &Aggregate, threads: usize) -> Recomputed {
     for (k, r) in results {
         match (k, r) {
             (None, Ok(a)) => nominal_a = Some(a),
-            (None, Err(e)) => rec
-                .warnings
-                .push(format!("Nichols charts not drawn: the nominal case fails: {e}")),
+            (None, Err(e)) => rec.warnings.push(format!(
+                "Nichols charts not drawn: the nominal case fails: {e}"
+            )),
             (Some(k), Ok(a)) => {
                 by_case.insert(k, a);
             }
@@ -229,7 +229,12 @@ fn recompute(ds: &Dataset, agg: &Aggregate, threads: usize) -> Recomputed {
     rec.nominal_eigen = nom
         .eigen
         .iter()
-        .map(|e| (e.config, e.eigenvalues.iter().map(|z| (z.re, z.im)).collect()))
+        .map(|e| {
+            (
+                e.config,
+                e.eigenvalues.iter().map(|z| (z.re, z.im)).collect(),
+            )
+        })
         .collect();
     let mut mismatches = 0usize;
     for l in &agg.loops {

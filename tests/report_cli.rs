@@ -60,7 +60,11 @@ fn made() -> &'static Made {
             "--batch-size",
             "5",
         ]);
-        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
         let html = dir.join("report.html");
         let rep = disperse(&[
             "report",
@@ -97,7 +101,10 @@ fn table_numbers_equal_duckdb_on_the_same_files() {
         .and_then(|s| s.split('"').next())
         .and_then(|s| s.parse::<u64>().ok())
         .unwrap();
-    assert!(failed > 0, "the spec's normal gyro delay makes some cases fail");
+    assert!(
+        failed > 0,
+        "the spec's normal gyro delay makes some cases fail"
+    );
     let problems = html.find(r#"id="problems""#).expect("a problems box");
     assert!(problems < html.find(r#"id="dataset""#).unwrap());
 }
@@ -173,7 +180,10 @@ fn page_loads_in_headless_chromium_without_console_errors() {
     // A blank page filters to nearly all zero bytes (measured: 0.0005 for a heading and
     // one rectangle); text, tables and charts do not.
     assert!(shot["nonzero_fraction"].as_f64().unwrap() > 0.01, "{shot}");
-    assert_eq!(std::fs::metadata(&png).unwrap().len(), shot["bytes"].as_u64().unwrap());
+    assert_eq!(
+        std::fs::metadata(&png).unwrap().len(),
+        shot["bytes"].as_u64().unwrap()
+    );
 }
 
 #[test]
@@ -191,15 +201,33 @@ fn chromium_check_catches_a_broken_page() {
     .unwrap();
     let seen = load_in_chromium(&browser, &page, &dir.join("broken.png"));
     assert!(
-        seen["console_errors"][0].as_str().unwrap().contains("deliberate console error"),
+        seen["console_errors"][0]
+            .as_str()
+            .unwrap()
+            .contains("deliberate console error"),
         "{seen}"
     );
     assert!(
-        seen["exceptions"][0].as_str().unwrap().contains("deliberate exception"),
+        seen["exceptions"][0]
+            .as_str()
+            .unwrap()
+            .contains("deliberate exception"),
         "{seen}"
     );
-    assert!(seen["log_errors"][0].as_str().unwrap().contains("missing.png"), "{seen}");
-    assert!(seen["requests"][0].as_str().unwrap().ends_with("missing.png"), "{seen}");
+    assert!(
+        seen["log_errors"][0]
+            .as_str()
+            .unwrap()
+            .contains("missing.png"),
+        "{seen}"
+    );
+    assert!(
+        seen["requests"][0]
+            .as_str()
+            .unwrap()
+            .ends_with("missing.png"),
+        "{seen}"
+    );
 }
 
 #[test]
@@ -208,8 +236,19 @@ fn a_missing_shard_is_shown_as_a_gap() {
     let spec = dir.join("spec.toml");
     std::fs::write(&spec, SPEC.replace("cases = 12", "cases = 4")).unwrap();
     let out = dir.join("results");
-    let run = disperse(&["sweep", path_str(&spec), "--out", path_str(&out), "--shard", "0/2"]);
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let run = disperse(&[
+        "sweep",
+        path_str(&spec),
+        "--out",
+        path_str(&out),
+        "--shard",
+        "0/2",
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let html = dir.join("report.html");
     let rep = disperse(&[
         "report",
@@ -222,8 +261,14 @@ fn a_missing_shard_is_shown_as_a_gap() {
     assert!(rep.status.success(), "{stderr}");
     assert!(stderr.contains("shard 1 of 2"), "{stderr}");
     let page = std::fs::read_to_string(&html).unwrap();
-    let problems = page.split(r#"id="problems""#).nth(1).expect("a problems box");
-    assert!(problems.contains("2 of 4 cases without results"), "{problems}");
+    let problems = page
+        .split(r#"id="problems""#)
+        .nth(1)
+        .expect("a problems box");
+    assert!(
+        problems.contains("2 of 4 cases without results"),
+        "{problems}"
+    );
     assert!(problems.contains(r#"<li class="gap">shard 1 of 2: no manifest"#));
 }
 
@@ -243,7 +288,10 @@ fn not_a_results_directory_exits_2_naming_it() {
         let r = disperse(&["report", path_str(&input), "--out", path_str(&out)]);
         let stderr = String::from_utf8_lossy(&r.stderr);
         assert_eq!(r.status.code(), Some(2), "{stderr}");
-        assert!(stderr.contains(path_str(&input)) && stderr.contains(says), "{stderr}");
+        assert!(
+            stderr.contains(path_str(&input)) && stderr.contains(says),
+            "{stderr}"
+        );
         assert!(!out.exists());
     }
 }

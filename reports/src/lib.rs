@@ -5,7 +5,7 @@ pub mod dataset;
 pub mod export;
 pub mod manifest;
 pub mod plots;
-pub mod results;
 pub mod report;
+pub mod results;
 pub mod summary;
 pub mod timeseries;

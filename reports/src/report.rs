@@ -270,7 +270,11 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
     pg.th_row(&["quantity", "value"]);
     for (label, key, v) in [
         ("cases in the sweep", "cases.total", a.cases_total),
-        ("cases listed by the manifests", "cases.listed", a.cases_listed),
+        (
+            "cases listed by the manifests",
+            "cases.listed",
+            a.cases_listed,
+        ),
         ("rows of `cases`", "cases.rows", a.rows),
         ("analysed (status ok)", "cases.ok", a.ok),
         ("failed", "cases.failed", a.failed),
@@ -331,9 +335,15 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
         pg.count(&format!("cfg.{n}.stable"), c.stable);
         pg.count(&format!("cfg.{n}.unstable"), c.unstable);
         pg.count(&format!("cfg.{n}.null"), c.null);
-        pg.num(&format!("cfg.{n}.max_real.max"), c.max_real.map(|e| e.value));
+        pg.num(
+            &format!("cfg.{n}.max_real.max"),
+            c.max_real.map(|e| e.value),
+        );
         pg.case(&format!("cfg.{n}.max_real.case"), c.max_real);
-        pg.num(&format!("cfg.{n}.min_zeta.min"), c.min_zeta.map(|e| e.value));
+        pg.num(
+            &format!("cfg.{n}.min_zeta.min"),
+            c.min_zeta.map(|e| e.value),
+        );
         pg.case(&format!("cfg.{n}.min_zeta.case"), c.min_zeta);
         pg.o.push_str("</tr>\n");
     }
@@ -387,7 +397,10 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
     pg.o.push_str("</table>\n");
 
     // Limit cycles.
-    pg.h2("cycles", "Describing-function limit cycles of the RCS loops");
+    pg.h2(
+        "cycles",
+        "Describing-function limit cycles of the RCS loops",
+    );
     if a.cycles.iter().all(|c| c.rows == 0) {
         pg.p("No limit-cycle rows: the sweep ran without the describing-function check ([analysis] describing_function = false).");
     } else {
@@ -412,7 +425,10 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
             pg.count(&format!("{base}.rows"), c.rows);
             pg.count(&format!("{base}.predicted"), c.predicted);
             pg.count(&format!("{base}.stable"), c.stable);
-            pg.num(&format!("{base}.amplitude.max"), c.max_amplitude.map(|e| e.value));
+            pg.num(
+                &format!("{base}.amplitude.max"),
+                c.max_amplitude.map(|e| e.value),
+            );
             pg.case(&format!("{base}.amplitude.case"), c.max_amplitude);
             pg.num(&format!("{base}.df_gm.min"), c.min_df_gm.map(|e| e.value));
             pg.case(&format!("{base}.df_gm.case"), c.min_df_gm);
@@ -426,12 +442,21 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
     pg.h2("worst", "Worst cases");
     let keys = loop_keys();
     let at = |li: usize| {
-        keys.get(li)
-            .map_or("?".to_owned(), |(c, l)| format!("{} {}", c.name(), l.name()))
+        keys.get(li).map_or("?".to_owned(), |(c, l)| {
+            format!("{} {}", c.name(), l.name())
+        })
     };
     for (name, label, list) in [
-        ("pm", "smallest phase margin over all loops and configurations", &a.worst_pm),
-        ("gm", "smallest finite upper gain margin over all loops and configurations", &a.worst_gm),
+        (
+            "pm",
+            "smallest phase margin over all loops and configurations",
+            &a.worst_pm,
+        ),
+        (
+            "gm",
+            "smallest finite upper gain margin over all loops and configurations",
+            &a.worst_gm,
+        ),
     ] {
         let _ = writeln!(pg.o, "<h3>By {}</h3>", esc(label));
         pg.o.push_str(r#"<div class="wide"><table>"#);
@@ -464,7 +489,11 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
                 .filter(|&&c| w.unstable[config_index(c)])
                 .map(|c| c.name())
                 .collect();
-            pg.td(&if u.is_empty() { "–".to_owned() } else { u.join(", ") });
+            pg.td(&if u.is_empty() {
+                "–".to_owned()
+            } else {
+                u.join(", ")
+            });
             let _ = write!(pg.o, r#"<td class="n">{}</td>"#, w.cycles);
             for (j, x) in w.params.iter().enumerate() {
                 pg.num(&format!("worst.{name}.{rank}.p{j}"), Some(*x));
@@ -494,8 +523,14 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
         pg.o.push_str("<tr>");
         let _ = write!(pg.o, "<td><code>{}</code></td>", esc(&p.path));
         pg.num(&format!("param.{j}.nominal"), Some(p.nominal));
-        pg.num(&format!("param.{j}.min"), p.min.is_finite().then_some(p.min));
-        pg.num(&format!("param.{j}.max"), p.max.is_finite().then_some(p.max));
+        pg.num(
+            &format!("param.{j}.min"),
+            p.min.is_finite().then_some(p.min),
+        );
+        pg.num(
+            &format!("param.{j}.max"),
+            p.max.is_finite().then_some(p.max),
+        );
         let r = |c: &stats::Corr| c.r().map_or("–".to_owned(), |r| format!("{r:+.3}"));
         pg.td(&r(&p.corr_pm));
         pg.td(&r(&p.corr_gm));
@@ -508,8 +543,7 @@ pub fn render_html(a: &Aggregate, r: &Recomputed) -> String {
     pg.h2("histograms", "Margin histograms");
     pg.p("One histogram per loop and configuration; bins cover the range the values occupy (widths 1-2-5 × the fine bin). Orange bars at the right: values outside the fixed range, +∞, −∞ and null, counted apart from the finite values.");
     for (mi, def) in MARGIN_METRICS.iter().enumerate() {
-        if a
-            .loops
+        if a.loops
             .iter()
             .all(|l| l.metrics[mi].finite + l.metrics[mi].pos_inf + l.metrics[mi].neg_inf == 0)
         {

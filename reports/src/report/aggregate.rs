@@ -263,8 +263,7 @@ fn cases_pass(ds: &Dataset) -> Result<CasesPass, DatasetError> {
             } else {
                 p.failed += 1;
                 let k = id.value(i);
-                if p.failures.len() < LISTED_FAILURES
-                    || p.failures.last().is_some_and(|f| k < f.0)
+                if p.failures.len() < LISTED_FAILURES || p.failures.last().is_some_and(|f| k < f.0)
                 {
                     let e = if error.is_null(i) { "" } else { error.value(i) };
                     p.failures.push((k, e.to_owned()));
@@ -552,7 +551,12 @@ fn fold_batch(
                     m.add(f64_at(a, i), k);
                 }
                 let Some(c) = cases.get_mut(&k) else {
-                    return Err(bad_value(ds, part, "case id (not in `cases`)", &k.to_string()));
+                    return Err(bad_value(
+                        ds,
+                        part,
+                        "case id (not in `cases`)",
+                        &k.to_string(),
+                    ));
                 };
                 if let Some(pm) = f64_at(ms[0], i).filter(|v| v.is_finite()) {
                     if c.worst.pm.is_none_or(|w| pm < w.0) {
@@ -766,9 +770,10 @@ pub fn aggregate(ds: &Dataset, threads: usize) -> Result<Aggregate, DatasetError
             .manifests
             .iter()
             .map(|(p, m)| {
-                let name = p
-                    .file_name()
-                    .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+                let name = p.file_name().map_or_else(
+                    || p.display().to_string(),
+                    |n| n.to_string_lossy().into_owned(),
+                );
                 (name, m.status.clone())
             })
             .collect(),

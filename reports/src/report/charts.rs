@@ -83,15 +83,7 @@ fn frame(o: &mut String, x0: f64, y0: f64, x1: f64, y1: f64) {
 
 /// Rectangles as `M x y h w v h h -w z` sub-paths of one path.
 fn rect_path(d: &mut String, x: f64, y: f64, w: f64, h: f64) {
-    let _ = write!(
-        d,
-        "M{} {}h{}v{}h{}z",
-        c1(x),
-        c1(y),
-        c1(w),
-        c1(h),
-        c1(-w)
-    );
+    let _ = write!(d, "M{} {}h{}v{}h{}z", c1(x), c1(y), c1(w), c1(h), c1(-w));
 }
 
 /// Tick values at a 1-2-5 step over [lo, hi], about `n` of them.
@@ -215,7 +207,10 @@ pub fn histogram_svg(title: &str, def: &MetricDef, m: &MetricAgg) -> String {
         .max(1);
     let ytop = nice125(peak as f64).max(1.0);
     let ymap = |c: f64| H_Y1 - c / ytop * (H_Y1 - H_Y0);
-    for t in ticks(0.0, ytop, 3.0).into_iter().filter(|t| t.fract() == 0.0) {
+    for t in ticks(0.0, ytop, 3.0)
+        .into_iter()
+        .filter(|t| t.fract() == 0.0)
+    {
         let y = ymap(t);
         let _ = writeln!(
             o,
@@ -233,7 +228,13 @@ pub fn histogram_svg(title: &str, def: &MetricDef, m: &MetricAgg) -> String {
         let mut d = String::new();
         for &(a, b, c) in &bins {
             if c > 0 {
-                rect_path(&mut d, xmap(a), ymap(c as f64), xmap(b) - xmap(a), ymap(0.0) - ymap(c as f64));
+                rect_path(
+                    &mut d,
+                    xmap(a),
+                    ymap(c as f64),
+                    xmap(b) - xmap(a),
+                    ymap(0.0) - ymap(c as f64),
+                );
             }
         }
         let _ = writeln!(o, r#"<path fill="{C_BAR}" stroke="none" d="{d}"/>"#);
@@ -257,7 +258,14 @@ pub fn histogram_svg(title: &str, def: &MetricDef, m: &MetricAgg) -> String {
             text(&mut o, x, H_Y1 + 14.0, "middle", 9.0, &label);
         }
     } else {
-        text(&mut o, (H_X0 + H_X1) / 2.0, (H_Y0 + H_Y1) / 2.0, "middle", 10.0, "no finite values");
+        text(
+            &mut o,
+            (H_X0 + H_X1) / 2.0,
+            (H_Y0 + H_Y1) / 2.0,
+            "middle",
+            10.0,
+            "no finite values",
+        );
     }
     frame(&mut o, H_X0, H_Y0, H_X1, H_Y1);
     text(
@@ -341,7 +349,13 @@ pub fn heatmap_svg(
             let cell = j * n + i;
             let (x, y) = (M_X0 + i as f64 * cw, M_Y1 - (j + 1) as f64 * ch);
             if g.cells[cell].count > 0 {
-                rect_path(&mut paths[level(g.cells[cell].min).min(LEVELS - 1)], x, y, cw, ch);
+                rect_path(
+                    &mut paths[level(g.cells[cell].min).min(LEVELS - 1)],
+                    x,
+                    y,
+                    cw,
+                    ch,
+                );
             }
             if failed.get(cell).is_some_and(|&f| f > 0) {
                 let _ = write!(
@@ -372,15 +386,28 @@ pub fn heatmap_svg(
     }
     frame(&mut o, M_X0, M_Y0, M_X1, M_Y1);
     // Axis ends and middle.
-    for (k, v) in [x_range.0, 0.5 * (x_range.0 + x_range.1), x_range.1].iter().enumerate() {
+    for (k, v) in [x_range.0, 0.5 * (x_range.0 + x_range.1), x_range.1]
+        .iter()
+        .enumerate()
+    {
         let x = M_X0 + k as f64 * 0.5 * (M_X1 - M_X0);
         text(&mut o, x, M_Y1 + 12.0, "middle", 9.0, &short(*v));
     }
-    for (k, v) in [y_range.0, 0.5 * (y_range.0 + y_range.1), y_range.1].iter().enumerate() {
+    for (k, v) in [y_range.0, 0.5 * (y_range.0 + y_range.1), y_range.1]
+        .iter()
+        .enumerate()
+    {
         let y = M_Y1 - k as f64 * 0.5 * (M_Y1 - M_Y0);
         text(&mut o, M_X0 - 4.0, y + 3.0, "end", 9.0, &short(*v));
     }
-    text(&mut o, (M_X0 + M_X1) / 2.0, M_Y1 + 26.0, "middle", 10.0, x_name);
+    text(
+        &mut o,
+        (M_X0 + M_X1) / 2.0,
+        M_Y1 + 26.0,
+        "middle",
+        10.0,
+        x_name,
+    );
     let _ = writeln!(
         o,
         r#"<text x="14" y="{}" text-anchor="middle" font-size="10" transform="rotate(-90 14 {})">{}</text>"#,
@@ -407,7 +434,14 @@ pub fn heatmap_svg(
         text(&mut o, bx + bw + 3.0, M_Y1, "start", 9.0, &short(vlo));
         text(&mut o, bx + bw + 3.0, M_Y0 + 8.0, "start", 9.0, &short(vhi));
     }
-    text(&mut o, bx + bw + 3.0, (M_Y0 + M_Y1) / 2.0, "start", 9.0, unit);
+    text(
+        &mut o,
+        bx + bw + 3.0,
+        (M_Y0 + M_Y1) / 2.0,
+        "start",
+        9.0,
+        unit,
+    );
     let _ = writeln!(
         o,
         r#"<text x="{}" y="{}" font-size="9" fill="{C_TEXT_DIM}">cell colour: worst case in the cell; × failed case; blank: no case</text>"#,
@@ -434,7 +468,11 @@ pub fn crop(g: &Grid2, zero_x: f64, max_nx: usize, max_ny: usize) -> Grid2 {
             }
         }
     }
-    let (i0, i1, j1) = (i0.saturating_sub(3), (i1 + 3).min(g.nx - 1), (j1 + 3).min(g.ny - 1));
+    let (i0, i1, j1) = (
+        i0.saturating_sub(3),
+        (i1 + 3).min(g.nx - 1),
+        (j1 + 3).min(g.ny - 1),
+    );
     let fx = (i1 - i0 + 1).div_ceil(max_nx);
     let fy = (j1 + 1).div_ceil(max_ny);
     let nx = (i1 - i0 + 1).div_ceil(fx);
@@ -474,10 +512,7 @@ pub fn density_svg(title: &str, full: &Grid2, points: &[(f64, f64)]) -> String {
     let ymap = |u: f64| D_Y1 - (u - g.y.0) / (g.y.1 - g.y.0) * (D_Y1 - D_Y0);
     let peak = g.counts.iter().copied().max().unwrap_or(0);
     let lpeak = (peak.max(1) as f64).log10();
-    let (cw, ch) = (
-        (D_X1 - D_X0) / g.nx as f64,
-        (D_Y1 - D_Y0) / g.ny as f64,
-    );
+    let (cw, ch) = ((D_X1 - D_X0) / g.nx as f64, (D_Y1 - D_Y0) / g.ny as f64);
     let mut paths = vec![String::new(); LEVELS];
     for j in 0..g.ny {
         for i in 0..g.nx {
@@ -570,7 +605,12 @@ pub fn density_svg(title: &str, full: &Grid2, points: &[(f64, f64)]) -> String {
     for &(re, im) in points {
         let (x, y) = (xmap(slog(re)), ymap(slog(im.abs())));
         if (D_X0..=D_X1).contains(&x) && (D_Y0..=D_Y1).contains(&y) {
-            let _ = write!(d, "M{} {}m-2.5 0a2.5 2.5 0 1 0 5 0a2.5 2.5 0 1 0 -5 0", c1(x), c1(y));
+            let _ = write!(
+                d,
+                "M{} {}m-2.5 0a2.5 2.5 0 1 0 5 0a2.5 2.5 0 1 0 -5 0",
+                c1(x),
+                c1(y)
+            );
         }
     }
     if !d.is_empty() {
@@ -609,7 +649,14 @@ pub fn density_svg(title: &str, full: &Grid2, points: &[(f64, f64)]) -> String {
     }
     frame(&mut o, bx, D_Y0, bx + bw, D_Y1);
     text(&mut o, bx + bw + 3.0, D_Y1, "start", 9.0, "1");
-    text(&mut o, bx + bw + 3.0, D_Y0 + 8.0, "start", 9.0, &peak.to_string());
+    text(
+        &mut o,
+        bx + bw + 3.0,
+        D_Y0 + 8.0,
+        "start",
+        9.0,
+        &peak.to_string(),
+    );
     text(&mut o, bx, D_Y1 + 28.0, "start", 9.0, "count (log)");
     let _ = writeln!(
         o,
@@ -654,7 +701,11 @@ mod tests {
         let mut near = Grid2::new(480, 240, (-10.0, 5.0), (0.0, 8.0));
         near.add(-1.0, 0.5);
         let c = crop(&near, 0.0, 120, 60);
-        assert!(c.x.0 <= -1.0 && c.x.1 >= 0.0 && c.x.1 - c.x.0 < 2.0, "{:?}", c.x);
+        assert!(
+            c.x.0 <= -1.0 && c.x.1 >= 0.0 && c.x.1 - c.x.0 < 2.0,
+            "{:?}",
+            c.x
+        );
     }
 
     #[test]

@@ -117,7 +117,10 @@ impl FineHist {
         let mut group = 1usize;
         for k in 0.. {
             let base = 10usize.pow(k);
-            let found = [1, 2, 5].iter().map(|m| m * base).find(|&g| span.div_ceil(g) <= target);
+            let found = [1, 2, 5]
+                .iter()
+                .map(|m| m * base)
+                .find(|&g| span.div_ceil(g) <= target);
             if let Some(g) = found {
                 group = g;
                 break;
@@ -349,7 +352,11 @@ impl Edges {
             .map(|p| {
                 // The smallest value whose key has this prefix.
                 let key = p << 48;
-                let bits = if key >> 63 == 1 { key & !(1 << 63) } else { !key };
+                let bits = if key >> 63 == 1 {
+                    key & !(1 << 63)
+                } else {
+                    !key
+                };
                 let x = f64::from_bits(bits);
                 if x.is_nan() {
                     return 0;
@@ -384,7 +391,11 @@ pub fn bin(v: f64, range: (f64, f64), n: usize) -> Option<usize> {
     if hi <= lo {
         return Some(n / 2);
     }
-    Some((((v - lo) / (hi - lo)) * n as f64).floor().min(n as f64 - 1.0) as usize)
+    Some(
+        (((v - lo) / (hi - lo)) * n as f64)
+            .floor()
+            .min(n as f64 - 1.0) as usize,
+    )
 }
 
 /// One cell of a parameter-pair grid (kept together: one cache line per update).
@@ -597,10 +608,23 @@ mod tests {
         keep(&mut a, 1.0, 7, false);
         keep(&mut a, 1.0, 3, false);
         keep(&mut a, 2.0, 1, false);
-        assert_eq!(a, Some(Extreme { value: 1.0, case_id: 3 }));
+        assert_eq!(
+            a,
+            Some(Extreme {
+                value: 1.0,
+                case_id: 3
+            })
+        );
         let mut b = None;
         keep(&mut b, 1.0, 3, true);
-        merge_extreme(&mut b, Some(Extreme { value: 1.0, case_id: 2 }), true);
+        merge_extreme(
+            &mut b,
+            Some(Extreme {
+                value: 1.0,
+                case_id: 2,
+            }),
+            true,
+        );
         assert_eq!(b.unwrap().case_id, 2);
     }
 
@@ -625,7 +649,9 @@ mod tests {
         let (p, n) = (0.01f64, 480);
         let (u0, u1) = ((-1.0e4f64 / p).asinh(), (1.0e2f64 / p).asinh());
         let e = Edges::new(u0, u1, n, |u| u.sinh() * p);
-        for x in [-9999.0, -123.4, -1.0, -0.0123, -0.0, 0.0, 1e-5, 0.5, 99.9, 100.0] {
+        for x in [
+            -9999.0, -123.4, -1.0, -0.0123, -0.0, 0.0, 1e-5, 0.5, 99.9, 100.0,
+        ] {
             assert_eq!(e.bin(x), bin((x / p).asinh(), (u0, u1), n), "{x}");
         }
         // Every value between two edges falls in the bin they bound.
