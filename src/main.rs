@@ -18,6 +18,7 @@ use serde_json::json;
 mod bench;
 mod gate;
 mod query;
+mod report;
 mod simulate;
 mod sweep;
 mod zdomain;
@@ -63,6 +64,9 @@ enum Command {
     /// SQL over a results directory (tables cases, margins, crossovers, limit_cycles,
     /// eigenvalues), printed as a table, CSV or JSON. Needs a build with `--features query`.
     Query(query::QueryArgs),
+    /// One self-contained HTML page summarising a results directory: tables, margin
+    /// histograms, parameter heatmaps, eigenvalue maps, Nichols charts of the worst cases.
+    Report(report::ReportArgs),
 }
 
 #[derive(clap::Args)]
@@ -958,6 +962,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Simulate(args) => simulate::run(&args),
         Command::Gate(args) => gate::run(&args),
         Command::Query(args) => query::run(&args),
+        Command::Report(args) => report::report(&args),
     }
 }
 

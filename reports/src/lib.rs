@@ -6,6 +6,7 @@ pub mod export;
 pub mod gate;
 pub mod manifest;
 pub mod plots;
+pub mod report;
 pub mod results;
 pub mod summary;
 pub mod timeseries;
