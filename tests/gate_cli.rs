@@ -14,8 +14,8 @@ use std::sync::OnceLock;
 use common::{disperse, path_str, run_oracle, scratch};
 use serde_json::{json, Value};
 
-/// 12 rigid-body cases with the describing-function check: q̄, Cn_β and the accelerometer
-/// delay varied, so margins differ between cases.
+/// 12 rigid-body cases with the describing-function check: q̄, Cn_β and Cm_α varied, so
+/// margins differ between cases.
 const SPEC: &str = r#"
 [sweep]
 name = "gate-test"
@@ -35,8 +35,8 @@ scale = { from = 0.9, to = 1.1 }
 steps = 2
 
 [[param]]
-path = "sensors.accelerometer.delay_s"
-values = [0.02, 0.06]
+path = "aero.cm_alpha_per_deg"
+values = [-0.008, -0.006]
 "#;
 
 fn sweep(dir: &Path, name: &str, spec: &str, extra: &[&str]) -> PathBuf {

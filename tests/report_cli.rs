@@ -12,7 +12,7 @@ use common::{disperse, path_str, run_oracle, scratch};
 use serde_json::{json, Value};
 
 /// Rigid body with the describing-function check (so `limit_cycles` has predictions), in
-/// three batches; the untruncated normal on the gyro delay draws a negative delay for some
+/// three batches; the untruncated normal on Iyy draws a negative moment of inertia for some
 /// cases, which fail, so the page has failures to show.
 const SPEC: &str = r#"
 [sweep]
@@ -34,8 +34,8 @@ path = "aero.cn_beta_per_deg"
 scale = { from = 0.8, to = 1.2 }
 
 [[param]]
-path = "sensors.gyro.delay_s"
-normal = { mean = 0.02, sigma = 0.015 }
+path = "mass.iyy_slug_ft2"
+normal = { mean = 7.3e6, sigma = 5.5e6 }
 "#;
 
 struct Made {
@@ -101,10 +101,7 @@ fn table_numbers_equal_duckdb_on_the_same_files() {
         .and_then(|s| s.split('"').next())
         .and_then(|s| s.parse::<u64>().ok())
         .unwrap();
-    assert!(
-        failed > 0,
-        "the spec's normal gyro delay makes some cases fail"
-    );
+    assert!(failed > 0, "the spec's normal Iyy makes some cases fail");
     let problems = html.find(r#"id="problems""#).expect("a problems box");
     assert!(problems < html.find(r#"id="dataset""#).unwrap());
 }

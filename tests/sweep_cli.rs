@@ -37,8 +37,8 @@ path = "aero.cn_beta_per_deg"
 scale = { from = 0.8, to = 1.2 }
 
 [[param]]
-path = "sensors.gyro.delay_s"
-uniform = { from = 0.01, to = 0.04 }
+path = "aero.cl_beta_per_deg"
+uniform = { from = -0.0022, to = -0.0014 }
 "#;
 
 fn write_spec(dir: &Path, name: &str, text: &str) -> String {

@@ -134,6 +134,20 @@ static SCALARS: &[Field<Vehicle>] = fields![Vehicle;
     "sensors.attitude_delay_s" => sensors.attitude_delay_s, Same;
 ];
 
+/// Why the rigid-body model (no flex, actuator or sensor dynamics; `PlantOptions::rigid`)
+/// does not use the value at `path`, if it does not: sweeping it would vary nothing.
+pub fn rigid_ignores(path: &str) -> Option<&'static str> {
+    if path.starts_with("flex.") {
+        Some("the rigid model has no flex modes")
+    } else if path.starts_with("sensors.") {
+        Some("the rigid model has no sensor dynamics or delays")
+    } else if path.starts_with("actuator[") {
+        Some("the rigid model has no actuator dynamics")
+    } else {
+        None
+    }
+}
+
 /// Inertia tensor entries: (path, row, column, sign of the file value in the tensor).
 const INERTIA: &[(&str, usize, usize, f64)] = &[
     ("mass.ixx_slug_ft2", 0, 0, 1.0),

@@ -290,6 +290,19 @@ impl Plan {
                 .path
                 .resolve(vehicle)
                 .map_err(|e| spec.param_error(i, e.message))?;
+            if spec.analysis.model == crate::spec::Model::Rigid {
+                if let Some(why) = crate::params::rigid_ignores(p.path.as_str()) {
+                    return Err(spec.param_error(
+                        i,
+                        format!(
+                            "`{}` has no effect with [analysis] model = \"rigid\" ({why}); \
+                             sweep it with model = \"full\" or leave it out",
+                            p.path.as_str()
+                        ),
+                    ));
+                }
+            }
+
             let nom = r.nominal(vehicle);
             let relative = matches!(p.dist, Dist::Scale { .. })
                 || matches!(

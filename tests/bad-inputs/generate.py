@@ -113,6 +113,7 @@ SWEEP = [
     ("grid-with-cases", GRID.replace('sampler = "grid"', 'sampler = "grid"\ncases = 5')),
     ("grid-too-large-without-force", GRID.replace("steps = 3", "steps = 3") + "".join(
         f'\n[[param]]\npath = "flex.mode[{i}].frequency_rad_s"\nscale = {{ from = 0.9, to = 1.1 }}\nsteps = 10\n' for i in range(1, 10))),
+    ("rigid-model-sensor-parameter", SPEC.replace("flight.qbar_psf", "sensors.gyro.delay_s").replace("from = 2.0, to = 10.0", "from = 0.01, to = 0.04")),
     ("values-empty", GRID.replace("range = { from = 2.0, to = 10.0 }\nsteps = 3", "values = []")),
 ]
 
