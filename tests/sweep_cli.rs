@@ -650,3 +650,44 @@ fn twenty_seeded_kills_of_each_signal_lose_and_duplicate_nothing() {
         );
     }
 }
+
+/// The output directory removed while the sweep writes to it: the sweep stops with an error
+/// naming the directory instead of writing on into a re-created one and listing lost parts.
+#[test]
+fn an_output_directory_removed_mid_run_stops_the_sweep_with_a_clear_error() {
+    let dir = scratch("sweep-dir-removed");
+    let spec = write_spec(
+        &dir,
+        "spec.toml",
+        &SPEC.replace("describing_function = false", "describing_function = true"),
+    );
+    let out = dir.join("out");
+    let child = Command::new(env!("CARGO_BIN_EXE_disperse"))
+        .args(["sweep", &spec, "--out", path_str(&out), "--batch-size", "5"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while manifest_done(&out) < 5 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no progress");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("was removed or replaced while the sweep was writing to it"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+fn manifest_done(out: &Path) -> u64 {
+    std::fs::read(out.join("manifest.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|m| m["cases_done"].as_u64())
+        .unwrap_or(0)
+}

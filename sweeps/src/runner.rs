@@ -405,6 +405,38 @@ fn check_existing(opts: &RunOptions, fresh: &Manifest) -> Result<Option<Manifest
     }
 }
 
+/// What identifies a directory on its file system (device, inode); `None` off Unix.
+fn dir_identity(dir: &Path) -> io::Result<Option<(u64, u64)>> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        let md = fs::metadata(dir)?;
+        Ok(Some((md.dev(), md.ino())))
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = dir;
+        Ok(None)
+    }
+}
+
+/// Fails when the output directory was removed (or replaced) after the run started: its
+/// earlier parts are gone, and writing on would list parts that no longer exist.
+fn same_directory(out: &Path, identity: Option<(u64, u64)>) -> io::Result<()> {
+    let now = dir_identity(out).ok().flatten();
+    if identity.is_some() && now != identity {
+        return Err(io::Error::new(
+            io::ErrorKind::NotFound,
+            format!(
+                "{} was removed or replaced while the sweep was writing to it; the parts written \
+                 before are lost: start the sweep again",
+                out.display()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Removes temporary files a killed process of this shard left behind.
 fn remove_stale_temporaries(out: &Path, shard: Shard) -> io::Result<()> {
     let prefix = format!("part-s{}of{}-", shard.index, shard.count);
@@ -467,6 +499,7 @@ pub fn run(
         )),
         crate::lock::LockError::Io(e) => RunError::Io(e),
     })?;
+    let identity = dir_identity(&opts.out)?;
     let fresh = new_manifest(sweep, opts, threads);
     let mut m = match check_existing(opts, &fresh)? {
         Some(mut old) => {
@@ -525,6 +558,7 @@ pub fn run(
             for (b, records, analysis_s) in rx {
                 let t0 = Instant::now();
                 let written = (|| -> io::Result<Vec<manifest::PartFile>> {
+                    same_directory(&out, identity)?;
                     let mut files = Vec::with_capacity(results::TABLES.len());
                     for (table, rb) in results::record_batches(&params, &records) {
                         let rel = manifest::part_path(&table, shard, b);
@@ -561,7 +595,9 @@ pub fn run(
                 last_update = Instant::now();
                 m.timings.updated_unix_s = now_unix();
                 let t1 = Instant::now();
-                if let Err(e) = manifest::write(&manifest_path, &m) {
+                if let Err(e) = same_directory(&out, identity)
+                    .and_then(|()| manifest::write(&manifest_path, &m))
+                {
                     writer_failed.store(true, Ordering::SeqCst);
                     return Err(e);
                 }
