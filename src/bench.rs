@@ -31,6 +31,10 @@ pub struct BenchArgs {
     pub rss: Vec<u64>,
     #[arg(long)]
     pub json: bool,
+    /// Backend: with a GPU (auto finding one, or gpu), each model is measured on the CPU
+    /// path and on the GPU, in this run, with the GPU's time split.
+    #[arg(long, default_value = "auto")]
+    pub backend: disperse_kernels::BackendChoice,
     /// Internal: run one sweep of --cases and print its peak RSS (for --rss).
     #[arg(long, hide = true)]
     pub rss_child: bool,
@@ -66,6 +70,14 @@ fn sweep_of(model: Model, cases: u64, df: bool) -> Result<Sweep> {
 
 /// A whole-sweep run into an empty scratch directory.
 fn fresh_run(tag: &str, threads: Option<usize>) -> RunOptions {
+    fresh_run_on(tag, threads, None)
+}
+
+fn fresh_run_on(
+    tag: &str,
+    threads: Option<usize>,
+    gpu: Option<std::sync::Arc<disperse_kernels::GpuBackend>>,
+) -> RunOptions {
     let out = std::env::temp_dir().join(format!("disperse-bench-{}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     RunOptions {
@@ -74,11 +86,16 @@ fn fresh_run(tag: &str, threads: Option<usize>) -> RunOptions {
         resume: false,
         batch_size: 256,
         threads,
+        gpu,
     }
 }
 
 /// One measured sweep: cases/s, CPU use, the Parquet share of wall time.
-fn measure(model: Model, args: &BenchArgs) -> Result<serde_json::Value> {
+fn measure(
+    model: Model,
+    args: &BenchArgs,
+    gpu: Option<&std::sync::Arc<disperse_kernels::GpuBackend>>,
+) -> Result<serde_json::Value> {
     let df = !args.no_df;
     let sweep = sweep_of(model, args.cases, df)?;
     // Baseline: the nominal case analysed single-threaded, as the sweep analyses each case.
@@ -97,7 +114,10 @@ fn measure(model: Model, args: &BenchArgs) -> Result<serde_json::Value> {
     }
     let single_s = t0.elapsed().as_secs_f64() / reps as f64;
 
-    let opts = fresh_run(model.name(), args.threads);
+    let opts = fresh_run_on(model.name(), args.threads, gpu.cloned());
+    if let Some(g) = gpu {
+        g.take_timings();
+    }
     let (cpu0, _) = usage();
     let t0 = Instant::now();
     let report = run(&sweep, &opts, &AtomicBool::new(false), &Silent)?;
@@ -114,7 +134,23 @@ fn measure(model: Model, args: &BenchArgs) -> Result<serde_json::Value> {
     let threads = report.manifest.backend.threads;
     let rate = report.computed as f64 / wall;
     let ideal = threads as f64 / single_s;
+    let gpu_split = gpu.map(|g| {
+        let t = g.take_timings();
+        let stages = t.pack + t.upload + t.kernels + t.download;
+        json!({
+            "adapter": g.adapter().describe(),
+            "tasks": t.tasks,
+            "dispatches": t.dispatches,
+            "pack_s": t.pack.as_secs_f64(),
+            "upload_s": t.upload.as_secs_f64(),
+            "kernels_s": t.kernels.as_secs_f64(),
+            "download_s": t.download.as_secs_f64(),
+            "cpu_stages_and_writing_s": (wall - stages.as_secs_f64()).max(0.0),
+        })
+    });
     Ok(json!({
+        "backend": if gpu.is_some() { "gpu" } else { "cpu" },
+        "gpu": gpu_split,
         "model": model.name(),
         "describing_function": df,
         "cases": report.computed,
@@ -154,25 +190,39 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         BenchModel::Rigid => &[Model::Rigid],
         BenchModel::Both => &[Model::Rigid, Model::Full],
     };
+    let gpu = crate::gpu_backend(args.backend)?;
     let mut rows = Vec::new();
     for &m in models {
-        let r = measure(m, args)?;
+        let mut runs = vec![measure(m, args, None)?];
         if !args.json {
-            println!(
-                "{:<5} {:>6} cases  {:>8.1} cases/s on {} threads ({:.0} % CPU)  baseline {:.2} ms/case single-threaded → ideal {:.1} cases/s, efficiency {:.0} %  Parquet {:.1} % of wall, {:.0} bytes/case",
-                r["model"].as_str().unwrap(),
-                r["cases"],
-                r["cases_per_s"].as_f64().unwrap(),
-                r["threads"],
-                r["cpu_percent"].as_f64().unwrap(),
-                r["baseline_single_thread_ms_per_case"].as_f64().unwrap(),
-                r["baseline_ideal_cases_per_s"].as_f64().unwrap(),
-                100.0 * r["parallel_efficiency"].as_f64().unwrap(),
-                r["parquet_write_percent"].as_f64().unwrap(),
-                r["bytes_per_case"].as_f64().unwrap(),
-            );
+            print_cpu(&runs[0]);
         }
-        rows.push(r);
+        if let Some(g) = &gpu {
+            let r = measure(m, args, Some(g))?;
+            let ratio = r["cases_per_s"].as_f64().unwrap_or(0.0)
+                / runs[0]["cases_per_s"].as_f64().unwrap_or(f64::NAN);
+            if !args.json {
+                let t = &r["gpu"];
+                println!(
+                    "{:<5} gpu: {:.1} cases/s = {:.2}× the CPU path above; {} tasks in {} dispatches: pack {:.3} s, upload {:.3} s, kernels {:.3} s, download {:.3} s, CPU stages + writing {:.3} s ({})",
+                    m.name(),
+                    r["cases_per_s"].as_f64().unwrap_or(0.0),
+                    ratio,
+                    t["tasks"],
+                    t["dispatches"],
+                    t["pack_s"].as_f64().unwrap_or(0.0),
+                    t["upload_s"].as_f64().unwrap_or(0.0),
+                    t["kernels_s"].as_f64().unwrap_or(0.0),
+                    t["download_s"].as_f64().unwrap_or(0.0),
+                    t["cpu_stages_and_writing_s"].as_f64().unwrap_or(0.0),
+                    t["adapter"].as_str().unwrap_or(""),
+                );
+            }
+            let mut r = r;
+            r["speedup_over_cpu"] = json!(ratio);
+            runs.push(r);
+        }
+        rows.extend(runs);
     }
     let mut rss = Vec::new();
     for &n in &args.rss {
@@ -205,4 +255,21 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// One line for a CPU-path measurement.
+fn print_cpu(r: &serde_json::Value) {
+    println!(
+        "{:<5} {:>6} cases  {:>8.1} cases/s on {} threads ({:.0} % CPU)  baseline {:.2} ms/case single-threaded → ideal {:.1} cases/s, efficiency {:.0} %  Parquet {:.1} % of wall, {:.0} bytes/case",
+        r["model"].as_str().unwrap(),
+        r["cases"],
+        r["cases_per_s"].as_f64().unwrap(),
+        r["threads"],
+        r["cpu_percent"].as_f64().unwrap(),
+        r["baseline_single_thread_ms_per_case"].as_f64().unwrap(),
+        r["baseline_ideal_cases_per_s"].as_f64().unwrap(),
+        100.0 * r["parallel_efficiency"].as_f64().unwrap(),
+        r["parquet_write_percent"].as_f64().unwrap(),
+        r["bytes_per_case"].as_f64().unwrap(),
+    );
 }

@@ -116,6 +116,9 @@ struct AnalyzeArgs {
     per_decade: usize,
     #[command(flatten)]
     z: zdomain::DomainArgs,
+    /// Backend for the frequency responses (auto, cpu, gpu; see `disperse sweep --help`).
+    #[arg(long, default_value = "auto")]
+    backend: disperse_kernels::BackendChoice,
 }
 
 #[derive(Subcommand)]
@@ -184,6 +187,23 @@ struct ExportArgs {
     out: PathBuf,
     #[command(flatten)]
     z: zdomain::DomainArgs,
+}
+
+/// The GPU backend `choice` resolves to (`None`: the CPU path). `auto` says on stderr which
+/// it took; `gpu` without a usable adapter is an error (exit 2).
+pub(crate) fn gpu_backend(
+    choice: disperse_kernels::BackendChoice,
+) -> Result<Option<std::sync::Arc<disperse_kernels::GpuBackend>>> {
+    let selected = disperse_kernels::select(choice, &mut |line| eprintln!("disperse: {line}"))?;
+    Ok(match selected {
+        disperse_kernels::Selected::Cpu => None,
+        disperse_kernels::Selected::Gpu(g) => {
+            if choice == disperse_kernels::BackendChoice::Gpu {
+                eprintln!("disperse: backend: gpu ({})", g.adapter().describe());
+            }
+            Some(std::sync::Arc::new(g))
+        }
+    })
 }
 
 /// An input error already formatted with file, line and key: exit code 2.
@@ -451,7 +471,23 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!("{}: describing functions: {e}", args.vehicle))?,
         )
     };
-    let a = disperse_engine::analysis::analyze_case_with_df(&v, &design, &opts, df.as_ref())
+    let prepared = disperse_engine::analysis::prepare_case(&v, &design, &opts)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    let grid_values = match gpu_backend(args.backend)? {
+        Some(gpu) => {
+            use disperse_kernels::Backend;
+            let (plant, controller) = prepared.model.responses();
+            let job = disperse_kernels::ResponseJob {
+                plant,
+                controller,
+                grid: &prepared.grid,
+            };
+            gpu.loop_responses(&[job])?.pop()
+        }
+        None => None,
+    };
+    let a = prepared
+        .finish(grid_values, df.as_ref())
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
     if let Some(dir) = &args.plots {
         write_plots(dir, &a, df.as_ref())?;

@@ -35,18 +35,14 @@ pub struct SweepArgs {
     /// Worker threads (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Compute backend.
-    #[arg(long, value_enum, default_value = "cpu")]
-    pub backend: Backend,
+    /// Compute backend for the frequency responses: auto (a hardware GPU adapter if
+    /// present, else the CPU), cpu, or gpu (any adapter with f64 shaders, software ones
+    /// included; an error if there is none).
+    #[arg(long, default_value = "auto")]
+    pub backend: disperse_kernels::BackendChoice,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
-}
-
-#[derive(Clone, Copy, clap::ValueEnum)]
-pub enum Backend {
-    /// rayon over cases, single-threaded linear algebra inside each.
-    Cpu,
 }
 
 /// A sweep stopped by Ctrl-C or SIGTERM after writing the batches in flight.
@@ -168,6 +164,7 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
         resume: args.resume,
         batch_size: args.batch_size,
         threads: args.threads,
+        gpu: crate::gpu_backend(args.backend)?,
     };
     install_stop_handler();
     let progress = Report::new();

@@ -258,7 +258,7 @@ type Scratch = (
 );
 
 /// L(jω) of the seven loops, row-major.
-pub(crate) type LoopMatrix = [[c64; 7]; 7];
+pub type LoopMatrix = [[c64; 7]; 7];
 
 impl CaseModel {
     pub fn new(
@@ -318,8 +318,15 @@ impl CaseModel {
         Mat::from_fn(7, 7, |i, j| l[i][j])
     }
 
+    /// The two responses L(jω) is made of: P_m(jω)·M (measured outputs × 7 demands) and
+    /// K(jω) (7 demands × measured outputs); L = −K·P_m·M. Batched evaluators (the GPU
+    /// backend) work from these.
+    pub fn responses(&self) -> (&BlockResponse, &BlockResponse) {
+        (&self.plant_resp, &self.ctrl_resp)
+    }
+
     /// [`loop_transfer`](Self::loop_transfer) without allocating.
-    fn loop_matrix(&self, w: f64) -> LoopMatrix {
+    pub fn loop_matrix(&self, w: f64) -> LoopMatrix {
         let mut guard = self.scratch.borrow_mut();
         let (sp, sk, pm, k, kp) = &mut *guard;
         self.plant_resp.eval_into(w, pm, sp);
@@ -518,6 +525,27 @@ pub fn analyze_case_with_df(
     opts: &AnalysisOptions,
     df: Option<&RcsDescribing>,
 ) -> Result<CaseAnalysis, AnalysisError> {
+    prepare_case(v, design, opts)?.finish(None, df)
+}
+
+/// A case after the stages that precede its frequency responses: the model, the closed-loop
+/// eigenvalues of every configuration and the frequency grid they place. A batched backend
+/// evaluates L(jω) on [`grid`](Self::grid) for many prepared cases at once, and
+/// [`finish`](Self::finish) completes each from those values.
+pub struct PreparedCase {
+    pub model: CaseModel,
+    pub grid: Vec<f64>,
+    eigen: Vec<EigenSummary>,
+    mopts: MarginOptions,
+    keep_responses: bool,
+}
+
+/// The stages of [`analyze_case_with_df`] before any frequency response.
+pub fn prepare_case(
+    v: &Vehicle,
+    design: &Design,
+    opts: &AnalysisOptions,
+) -> Result<PreparedCase, AnalysisError> {
     let model = CaseModel::new(v, design, opts)?;
     let mut eigen = Vec::with_capacity(3);
     for cfg in CONFIGS {
@@ -557,11 +585,60 @@ pub fn analyze_case_with_df(
             .map(|lo| (lo, opts.w_max_rad_s)),
         ..MarginOptions::default()
     };
-    let mut cache = LoopCache {
-        model: &model,
-        index: HashMap::with_capacity_and_hasher(grid.len() * 2, Default::default()),
-        values: Vec::with_capacity(grid.len() * 2),
-    };
+    Ok(PreparedCase {
+        model,
+        grid,
+        eigen,
+        mopts,
+        keep_responses: opts.keep_responses,
+    })
+}
+
+impl PreparedCase {
+    /// Margins (and, with `df`, the limit-cycle check) of a prepared case. `grid_values`, when
+    /// given, holds L(jω) at every point of [`grid`](Self::grid), in order, from a batched
+    /// backend; any other frequency the searches need is evaluated here. Without it,
+    /// everything is evaluated here; the results are the same either way.
+    pub fn finish(
+        self,
+        grid_values: Option<Vec<LoopMatrix>>,
+        df: Option<&RcsDescribing>,
+    ) -> Result<CaseAnalysis, AnalysisError> {
+        let PreparedCase {
+            model,
+            grid,
+            eigen,
+            mopts,
+            keep_responses,
+        } = self;
+        let mut cache = LoopCache {
+            model: &model,
+            index: HashMap::with_capacity_and_hasher(grid.len() * 2, Default::default()),
+            values: Vec::with_capacity(grid.len() * 2),
+        };
+        if let Some(values) = grid_values {
+            assert_eq!(values.len(), grid.len(), "one L(jω) per grid point");
+            for (&w, l) in grid.iter().zip(values) {
+                if let std::collections::hash_map::Entry::Vacant(e) = cache.index.entry(w.to_bits())
+                {
+                    e.insert(cache.values.len());
+                    cache.values.push(l);
+                }
+            }
+        }
+        finish_case(&model, &grid, eigen, &mopts, keep_responses, cache, df)
+    }
+}
+
+fn finish_case(
+    model: &CaseModel,
+    grid: &[f64],
+    eigen: Vec<EigenSummary>,
+    mopts: &MarginOptions,
+    keep_responses: bool,
+    mut cache: LoopCache<'_>,
+    df: Option<&RcsDescribing>,
+) -> Result<CaseAnalysis, AnalysisError> {
     let mut loops = Vec::with_capacity(14);
     for cfg in CONFIGS {
         let closed = cfg.loops();
@@ -572,10 +649,9 @@ pub fn analyze_case_with_df(
                 .filter(|&c| c != lp.index())
                 .collect();
             let mut f = |w: f64| cache.loop_at(w, lp.index(), &others);
-            let margins = loop_margins(&mut f, &grid, &mopts);
-            let response = opts
-                .keep_responses
-                .then(|| (grid.clone(), grid.iter().map(|&w| f(w)).collect()));
+            let margins = loop_margins(&mut f, grid, mopts);
+            let response =
+                keep_responses.then(|| (grid.to_vec(), grid.iter().map(|&w| f(w)).collect()));
             loops.push(LoopResult {
                 config: cfg,
                 lp,

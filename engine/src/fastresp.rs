@@ -596,6 +596,159 @@ impl BlockResponse {
     }
 }
 
+/// A [`BlockResponse`] as two flat arrays, for evaluators outside this module (the GPU
+/// kernel in `disperse-kernels`, WGSL `kernels/shaders/loop_response.wgsl`): the same blocks,
+/// couplings and collected rows, in the same order, so such an evaluator performs the same
+/// operations as [`BlockResponse::eval_into`].
+///
+/// `ints` layout (offsets are into `ints` unless they say `reals`):
+///
+/// | index | meaning |
+/// |---|---|
+/// | 0..=8 | p, m, dual (0/1), w, wp, q, buf_rows, max_k, number of blocks |
+/// | 9 | offset of the block records (8 ints each, below) |
+/// | 10, 11 | offsets of the coupling CSR's row pointers and entry indices |
+/// | 12, 13 | the same for the collected rows |
+/// | 14, 15 | number of delayed output rows, offset of their row indices |
+/// | 16, 17 | reals offsets of the coupling and collected-row values |
+/// | 18 | reals offset of the feedthrough (q×w row-major) |
+///
+/// A block record is k, y, x ([`FlatResponse::NONE`] if absent), row0, the reals offset of
+/// `rhs_b` (or `NONE`), in_explicit (0/1), kind (1: 1×1, 2: 2×2, 3: Hessenberg) and the reals
+/// offset of its values (a; a11, a12, a21, a22, det_a, tr; or H, T, T⁻¹, each k×k row-major).
+/// CSR row pointers index entries of the same CSR (relative to its own index/value offsets).
+/// Output delays are not applied by the arrays: the evaluator multiplies output row
+/// `ints[ints[15] + i]` by e^{−jωτᵢ}, τᵢ = [`FlatResponse::delays_s`]`[i]`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FlatResponse {
+    pub ints: Vec<u32>,
+    pub reals: Vec<f64>,
+    /// τ of the delayed output rows, in the order of their row indices in `ints`.
+    pub delays_s: Vec<f64>,
+}
+
+impl FlatResponse {
+    /// Marks an absent offset.
+    pub const NONE: u32 = u32::MAX;
+    /// Length of the header.
+    pub const HEADER: usize = 19;
+    /// Ints per block record.
+    pub const BLOCK: usize = 8;
+
+    /// Outputs and inputs of G.
+    pub fn shape(&self) -> (usize, usize) {
+        (self.ints[0] as usize, self.ints[1] as usize)
+    }
+
+    /// f64 of working memory one evaluation needs: the solution buffer, the explicit
+    /// right-hand side, the Hessenberg elimination matrix (real and imaginary) and the
+    /// collected rows.
+    pub fn scratch_len(&self) -> usize {
+        let i = |k: usize| self.ints[k] as usize;
+        let stride = 2 * i(4);
+        let max_k = i(7);
+        i(6) * stride + max_k * stride + 2 * max_k * max_k + i(5) * stride
+    }
+}
+
+impl BlockResponse {
+    /// This response in the flat layout of [`FlatResponse`].
+    pub fn flatten(&self) -> FlatResponse {
+        let to32 = |v: usize| u32::try_from(v).expect("BlockResponse too large to flatten");
+        let mut ints = vec![0u32; FlatResponse::HEADER];
+        let mut reals: Vec<f64> = Vec::new();
+        let delayed: Vec<(usize, f64)> = self
+            .delays
+            .iter()
+            .enumerate()
+            .filter(|(_, &t)| t != 0.0)
+            .map(|(i, &t)| (i, t))
+            .collect();
+        for (slot, v) in [
+            self.p,
+            self.m,
+            usize::from(self.dual),
+            self.w,
+            self.wp,
+            self.q,
+            self.buf_rows,
+            self.max_k,
+            self.blocks.len(),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            ints[slot] = to32(v);
+        }
+        ints[9] = to32(ints.len());
+        let mut pending = Vec::with_capacity(self.blocks.len());
+        for blk in &self.blocks {
+            let rhs = if blk.rhs_b.is_empty() {
+                FlatResponse::NONE
+            } else {
+                let o = to32(reals.len());
+                reals.extend_from_slice(&blk.rhs_b);
+                o
+            };
+            let vals = to32(reals.len());
+            let kind = match &blk.kind {
+                Kind::One { a } => {
+                    reals.push(*a);
+                    1
+                }
+                Kind::Two {
+                    a11,
+                    a12,
+                    a21,
+                    a22,
+                    det_a,
+                    tr,
+                } => {
+                    reals.extend_from_slice(&[*a11, *a12, *a21, *a22, *det_a, *tr]);
+                    2
+                }
+                Kind::Hess { h, t, tinv } => {
+                    reals.extend_from_slice(h);
+                    reals.extend_from_slice(t);
+                    reals.extend_from_slice(tinv);
+                    3
+                }
+            };
+            pending.push([
+                to32(blk.k),
+                to32(blk.y),
+                blk.x.map_or(FlatResponse::NONE, to32),
+                to32(blk.row0),
+                rhs,
+                u32::from(blk.in_explicit),
+                kind,
+                vals,
+            ]);
+        }
+        for rec in pending {
+            ints.extend_from_slice(&rec);
+        }
+        for (slot, csr) in [(10usize, &self.cpl), (12, &self.out)] {
+            ints[slot] = to32(ints.len());
+            ints.extend(csr.ptr.iter().map(|&v| to32(v)));
+            ints[slot + 1] = to32(ints.len());
+            ints.extend_from_slice(&csr.idx);
+            ints[16 + (slot - 10) / 2] = to32(reals.len());
+            reals.extend_from_slice(&csr.val);
+        }
+        ints[14] = to32(delayed.len());
+        ints[15] = to32(ints.len());
+        ints.extend(delayed.iter().map(|&(i, _)| to32(i)));
+        ints[18] = to32(reals.len());
+        reals.extend_from_slice(&self.d_core);
+        FlatResponse {
+            ints,
+            reals,
+            delays_s: delayed.iter().map(|&(_, t)| t).collect(),
+        }
+    }
+}
+
 /// Mutable working slices of one evaluation.
 struct Work<'a> {
     buf: &'a mut [f64],

@@ -77,6 +77,7 @@ fn runner(c: &mut Criterion) {
                 resume: false,
                 batch_size: 16,
                 threads: None,
+                gpu: None,
             };
             run(&sweep, &opts, &AtomicBool::new(false), &Silent).unwrap()
         })

@@ -22,7 +22,9 @@ use std::sync::mpsc::sync_channel;
 use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
-use disperse_engine::analysis::{analyze_case_with_df, AnalysisOptions};
+use disperse_engine::analysis::{
+    analyze_case_with_df, prepare_case, AnalysisOptions, PreparedCase,
+};
 use disperse_engine::control::{design, Design};
 use disperse_engine::input::{Doc, InputError};
 use disperse_engine::limitcycle::{rcs_describing, RcsDescribing};
@@ -51,6 +53,10 @@ pub enum RunError {
     Design(String),
     #[error("describing functions of the nominal vehicle: {0}")]
     Describing(String),
+    /// The GPU backend failed (a device error, not a case's numbers): the batch in flight
+    /// is not written; `--resume` (on any backend) completes the run.
+    #[error("{0}")]
+    Backend(#[from] disperse_kernels::BackendError),
     #[error("{0}")]
     Io(#[from] io::Error),
 }
@@ -160,6 +166,9 @@ pub struct RunOptions {
     pub batch_size: u64,
     /// Worker threads (`None`: rayon's default, one per core).
     pub threads: Option<usize>,
+    /// Evaluate the frequency responses on this GPU (`None`: on the CPU, fused with the
+    /// rest of each case's analysis).
+    pub gpu: Option<Arc<disperse_kernels::GpuBackend>>,
 }
 
 /// What the runner reports as it goes.
@@ -271,26 +280,9 @@ fn analyse_case(
 ) -> (CaseRecord, f64) {
     let t0 = Instant::now();
     let values = sweep.plan.values(k);
-    let outcome = catch_unwind(AssertUnwindSafe(|| {
-        sweep.plan.check_values(&values)?;
-        let v = sweep.plan.vehicle(k);
-        let opts = sweep.analysis_options(&v);
-        let tables = match df {
-            Some(df) => Some(
-                df.for_case(&v)
-                    .map_err(|e| format!("describing functions: {e}"))?,
-            ),
-            None => None,
-        };
+    let outcome = guarded(|| {
+        let (v, opts, tables) = case_inputs(sweep, df, k, &values)?;
         analyze_case_with_df(&v, design, &opts, tables.as_deref()).map_err(|e| e.to_string())
-    }))
-    .unwrap_or_else(|panic| {
-        let msg = panic
-            .downcast_ref::<String>()
-            .map(String::as_str)
-            .or_else(|| panic.downcast_ref::<&str>().copied())
-            .unwrap_or("(no message)");
-        Err(format!("internal error (panic): {msg}"))
     });
     let record = CaseRecord {
         case_id: k,
@@ -298,6 +290,112 @@ fn analyse_case(
         outcome,
     };
     (record, t0.elapsed().as_secs_f64())
+}
+
+/// The vehicle, analysis options and describing-function tables of case `k`.
+#[allow(clippy::type_complexity)]
+fn case_inputs(
+    sweep: &Sweep,
+    df: Option<&DfTables>,
+    k: u64,
+    values: &[f64],
+) -> Result<(Vehicle, AnalysisOptions, Option<Arc<RcsDescribing>>), String> {
+    sweep.plan.check_values(values)?;
+    let v = sweep.plan.vehicle(k);
+    let opts = sweep.analysis_options(&v);
+    let tables = match df {
+        Some(df) => Some(
+            df.for_case(&v)
+                .map_err(|e| format!("describing functions: {e}"))?,
+        ),
+        None => None,
+    };
+    Ok((v, opts, tables))
+}
+
+/// Runs `f`, turning a panic into an error text.
+fn guarded<T>(f: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
+    catch_unwind(AssertUnwindSafe(f)).unwrap_or_else(|panic| {
+        let msg = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("(no message)");
+        Err(format!("internal error (panic): {msg}"))
+    })
+}
+
+/// A batch with its frequency responses on the GPU: every case prepared on the pool (model,
+/// eigenvalues, grid), L(jω) on all their grids in one backend call, then each case finished
+/// on the pool (margins, refinement, limit cycles). Results equal the CPU path's to rounding.
+fn analyse_batch_gpu(
+    pool: &rayon::ThreadPool,
+    gpu: &disperse_kernels::GpuBackend,
+    sweep: &Sweep,
+    design: &Design,
+    df: Option<&DfTables>,
+    ids: &[u64],
+) -> Result<Vec<(CaseRecord, f64)>, RunError> {
+    use disperse_kernels::{Backend, ResponseJob};
+    type Prepared = (PreparedCase, Option<Arc<RcsDescribing>>);
+    let prepared: Vec<(Vec<f64>, Result<Prepared, String>, f64)> = pool.install(|| {
+        ids.par_iter()
+            .map(|&k| {
+                let t0 = Instant::now();
+                let values = sweep.plan.values(k);
+                let p = guarded(|| {
+                    let (v, opts, tables) = case_inputs(sweep, df, k, &values)?;
+                    let p = prepare_case(&v, design, &opts).map_err(|e| e.to_string())?;
+                    Ok((p, tables))
+                });
+                (values, p, t0.elapsed().as_secs_f64())
+            })
+            .collect()
+    });
+    let t0 = Instant::now();
+    let jobs: Vec<ResponseJob<'_>> = prepared
+        .iter()
+        .filter_map(|(_, p, _)| p.as_ref().ok())
+        .map(|(p, _)| {
+            let (plant, controller) = p.model.responses();
+            ResponseJob {
+                plant,
+                controller,
+                grid: &p.grid,
+            }
+        })
+        .collect();
+    let mut responses = gpu.loop_responses(&jobs)?.into_iter();
+    drop(jobs);
+    // The GPU time, shared out evenly over the cases that used it.
+    let gpu_share = t0.elapsed().as_secs_f64() / ids.len().max(1) as f64;
+    let inputs: Vec<_> = ids
+        .iter()
+        .zip(prepared)
+        .map(|(&k, (values, p, secs))| {
+            let l = p
+                .is_ok()
+                .then(|| responses.next().expect("one response per prepared case"));
+            (k, values, p, l, secs)
+        })
+        .collect();
+    Ok(pool.install(|| {
+        inputs
+            .into_par_iter()
+            .map(|(k, values, p, l, secs)| {
+                let t0 = Instant::now();
+                let outcome = p.and_then(|(p, tables)| {
+                    guarded(|| p.finish(l, tables.as_deref()).map_err(|e| e.to_string()))
+                });
+                let record = CaseRecord {
+                    case_id: k,
+                    values,
+                    outcome,
+                };
+                (record, secs + gpu_share + t0.elapsed().as_secs_f64())
+            })
+            .collect()
+    }))
 }
 
 /// The manifest of a new run.
@@ -330,9 +428,9 @@ fn new_manifest(sweep: &Sweep, opts: &RunOptions, threads: usize) -> Manifest {
         batch_size: opts.batch_size,
         status: "running".to_owned(),
         backend: manifest::BackendInfo {
-            name: "cpu".to_owned(),
+            name: if opts.gpu.is_some() { "gpu" } else { "cpu" }.to_owned(),
             threads,
-            adapter: None,
+            adapter: opts.gpu.as_ref().map(|g| g.adapter().describe()),
         },
         parameters: sweep
             .spec
@@ -610,6 +708,7 @@ pub fn run(
         });
 
         let mut analysis_total = 0.0;
+        let mut backend_error = None;
         for &b in &pending {
             if stop.load(Ordering::SeqCst) || writer_failed.load(Ordering::SeqCst) {
                 break;
@@ -621,11 +720,22 @@ pub fn run(
                 .map(|j| shard.index + j * shard.count)
                 .filter(|&k| k < total)
                 .collect();
-            let computed: Vec<(CaseRecord, f64)> = pool.install(|| {
-                ids.par_iter()
-                    .map(|&k| analyse_case(sweep, &design, df.as_ref(), k))
-                    .collect()
-            });
+            let computed: Vec<(CaseRecord, f64)> = match &opts.gpu {
+                None => pool.install(|| {
+                    ids.par_iter()
+                        .map(|&k| analyse_case(sweep, &design, df.as_ref(), k))
+                        .collect()
+                }),
+                Some(gpu) => {
+                    match analyse_batch_gpu(&pool, gpu, sweep, &design, df.as_ref(), &ids) {
+                        Ok(c) => c,
+                        Err(e) => {
+                            backend_error = Some(e);
+                            break;
+                        }
+                    }
+                }
+            };
             let secs: f64 = computed.iter().map(|c| c.1).sum();
             analysis_total += secs;
             let records = computed.into_iter().map(|c| c.0).collect();
@@ -635,9 +745,16 @@ pub fn run(
         }
         drop(tx);
         let joined = writer.join().expect("writer thread does not panic");
-        joined.map(|w| (w, analysis_total))
+        joined.map(|w| (w, analysis_total, backend_error))
     });
-    let ((mut m, write_s, computed), analysis_s) = result?;
+    let ((mut m, write_s, computed), analysis_s, backend_error) = result?;
+    if let Some(e) = backend_error {
+        // What the writer finished stays listed; the manifest says where the run stopped.
+        m.status = "interrupted".to_owned();
+        m.timings.updated_unix_s = now_unix();
+        manifest::write(&manifest_path, &m)?;
+        return Err(e);
+    }
     let interrupted = m.cases_done < m.cases_planned;
     m.status = if interrupted {
         "interrupted"

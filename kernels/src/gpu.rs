@@ -1,0 +1,491 @@
+//! The wgpu backend: L(jω) of a batch by the compute shader `shaders/loop_response.wgsl`, in
+//! f64 (adapters without `SHADER_F64` are refused, not run in f32).
+
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use disperse_engine::analysis::LoopMatrix;
+use disperse_engine::fastresp::FlatResponse;
+use faer::c64;
+
+use crate::{Backend, BackendError, ResponseJob};
+
+const SHADER: &str = include_str!("../shaders/loop_response.wgsl");
+const WORKGROUP: u32 = 64;
+/// f64 per task of output: 7×7 complex.
+const OUT_PER_TASK: usize = 98;
+
+/// The adapter a [`GpuBackend`] runs on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AdapterSummary {
+    pub name: String,
+    /// `Vulkan`, `Metal`, …
+    pub api: String,
+    /// `DiscreteGpu`, `IntegratedGpu`, `VirtualGpu`, `Cpu` (software), `Other`.
+    pub device_type: String,
+    pub driver: String,
+}
+
+impl AdapterSummary {
+    fn of(info: &wgpu::AdapterInfo) -> AdapterSummary {
+        AdapterSummary {
+            name: info.name.clone(),
+            api: format!("{:?}", info.backend),
+            device_type: format!("{:?}", info.device_type),
+            driver: [info.driver.as_str(), info.driver_info.as_str()]
+                .iter()
+                .filter(|s| !s.is_empty())
+                .copied()
+                .collect::<Vec<_>>()
+                .join(" "),
+        }
+    }
+
+    /// One line: name, API, type and driver.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} via {}, {}, {}, f64 shaders",
+            self.name, self.api, self.device_type, self.driver
+        )
+    }
+}
+
+/// Where a GPU batch spent its time (accumulated over every call since the last
+/// [`GpuBackend::take_timings`]).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct GpuTimings {
+    /// Flattening the responses and building the task arrays on the CPU.
+    pub pack: Duration,
+    /// Host → device copies.
+    pub upload: Duration,
+    /// Submission to completion of the compute passes.
+    pub kernels: Duration,
+    /// Device → host copies and unpacking.
+    pub download: Duration,
+    pub tasks: u64,
+    pub dispatches: u64,
+}
+
+/// L(jω) on a wgpu adapter with f64 shaders.
+pub struct GpuBackend {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipeline: wgpu::ComputePipeline,
+    adapter: AdapterSummary,
+    /// Largest storage binding, bytes.
+    max_binding: u64,
+    timings: Mutex<GpuTimings>,
+}
+
+impl std::fmt::Debug for GpuBackend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuBackend")
+            .field("adapter", &self.adapter)
+            .field("max_binding", &self.max_binding)
+            .finish()
+    }
+}
+
+impl GpuBackend {
+    /// Opens the best adapter with `SHADER_F64`: a discrete GPU before an integrated one
+    /// before a virtual one; software adapters (Mesa lavapipe) only with `allow_software`.
+    pub fn new(allow_software: bool) -> Result<GpuBackend, BackendError> {
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+        let mut seen = Vec::new();
+        let mut best: Option<(u8, wgpu::Adapter)> = None;
+        for a in adapters {
+            let info = a.get_info();
+            let rank = match info.device_type {
+                wgpu::DeviceType::DiscreteGpu => 0,
+                wgpu::DeviceType::IntegratedGpu => 1,
+                wgpu::DeviceType::VirtualGpu => 2,
+                wgpu::DeviceType::Other => 3,
+                wgpu::DeviceType::Cpu => 4,
+            };
+            let f64_ok = a.features().contains(wgpu::Features::SHADER_F64);
+            let why_not = if !f64_ok {
+                Some("no SHADER_F64")
+            } else if rank == 4 && !allow_software {
+                Some("software rasteriser")
+            } else {
+                None
+            };
+            seen.push(format!(
+                "{} ({:?}, {:?}){}",
+                info.name,
+                info.backend,
+                info.device_type,
+                why_not.map(|w| format!(": {w}")).unwrap_or_default()
+            ));
+            if why_not.is_none() && best.as_ref().is_none_or(|(r, _)| rank < *r) {
+                best = Some((rank, a));
+            }
+        }
+        let Some((_, adapter)) = best else {
+            let found = if seen.is_empty() {
+                "no adapters found (is a Vulkan driver installed? Mesa's software one is the \
+                 Debian package mesa-vulkan-drivers)"
+                    .to_string()
+            } else {
+                format!("adapters found: {}", seen.join("; "))
+            };
+            return Err(BackendError::NoAdapter(found));
+        };
+        let summary = AdapterSummary::of(&adapter.get_info());
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("disperse"),
+            required_features: wgpu::Features::SHADER_F64,
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|e| BackendError::Device {
+            adapter: summary.name.clone(),
+            message: e.to_string(),
+        })?;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("loop_response.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("loop_response"),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(BackendError::Device {
+                adapter: summary.name.clone(),
+                message: format!("compiling loop_response.wgsl: {e}"),
+            });
+        }
+        let max_binding = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        Ok(GpuBackend {
+            device,
+            queue,
+            pipeline,
+            adapter: summary,
+            max_binding,
+            timings: Mutex::new(GpuTimings::default()),
+        })
+    }
+
+    pub fn adapter(&self) -> &AdapterSummary {
+        &self.adapter
+    }
+
+    /// The time split accumulated since the last call, reset.
+    pub fn take_timings(&self) -> GpuTimings {
+        std::mem::take(&mut *self.timings.lock().unwrap_or_else(|e| e.into_inner()))
+    }
+
+    /// Runs one group of cases whose inputs fit in single bindings.
+    fn run_group(&self, group: &Packed, t: &mut GpuTimings) -> Result<Vec<f64>, BackendError> {
+        use wgpu::util::DeviceExt;
+        let ntasks = group.task_case.len();
+        let scratch_bytes = group.scratch_len as u64 * 8;
+        let per_dispatch = (self.max_binding / scratch_bytes.max(1))
+            .min(self.max_binding / (OUT_PER_TASK as u64 * 8))
+            .min(65_535 * u64::from(WORKGROUP))
+            .min(ntasks as u64) as usize;
+        if per_dispatch == 0 {
+            return Err(BackendError::TooLarge(format!(
+                "one task needs {scratch_bytes} bytes of working memory, the adapter binds at \
+                 most {}",
+                self.max_binding
+            )));
+        }
+        let t0 = Instant::now();
+        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let init = |label: &str, contents: &[u8]| {
+            self.device
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some(label),
+                    contents,
+                    usage: storage,
+                })
+        };
+        let ints = init("ints", &bytes_u32(&group.ints));
+        let reals = init("reals", &bytes_f64(&group.reals));
+        let cases = init("cases", &bytes_u32(&group.cases));
+        let task_case = init("task_case", &bytes_u32(&group.task_case));
+        let taskf = init("taskf", &bytes_f64(&group.taskf));
+        let out_size = (per_dispatch * OUT_PER_TASK * 8) as u64;
+        let out = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("out"),
+            size: out_size,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let readback = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size: out_size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let scratch = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("scratch"),
+            size: (per_dispatch as u64 * scratch_bytes).max(8),
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        let params = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("params"),
+            size: 32,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let layout = self.pipeline.get_bind_group_layout(0);
+        let entries: Vec<wgpu::BindGroupEntry<'_>> = [
+            &ints, &reals, &cases, &task_case, &taskf, &out, &scratch, &params,
+        ]
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupEntry {
+            binding: i as u32,
+            resource: b.as_entire_binding(),
+        })
+        .collect();
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("loop_response"),
+            layout: &layout,
+            entries: &entries,
+        });
+        t.upload += t0.elapsed();
+
+        let mut result = vec![0.0f64; ntasks * OUT_PER_TASK];
+        let mut task0 = 0usize;
+        while task0 < ntasks {
+            let n = per_dispatch.min(ntasks - task0);
+            let t1 = Instant::now();
+            let p = [
+                ntasks as u32,
+                group.scratch_len,
+                group.taskf_stride,
+                n as u32,
+                task0 as u32,
+                0,
+                0,
+                0,
+            ];
+            self.queue.write_buffer(&params, 0, &bytes_u32(&p));
+            let mut enc = self
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("loop_response"),
+                    timestamp_writes: None,
+                });
+                pass.set_pipeline(&self.pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups((n as u32).div_ceil(WORKGROUP), 1, 1);
+            }
+            let bytes = (n * OUT_PER_TASK * 8) as u64;
+            enc.copy_buffer_to_buffer(&out, 0, &readback, 0, bytes);
+            let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+            self.queue.submit([enc.finish()]);
+            if let Some(e) = pollster::block_on(scope.pop()) {
+                return Err(BackendError::Execution(e.to_string()));
+            }
+            let slice = readback.slice(0..bytes);
+            let (tx, rx) = std::sync::mpsc::channel();
+            slice.map_async(wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
+            self.device
+                .poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| BackendError::Execution(e.to_string()))?;
+            t.kernels += t1.elapsed();
+            let t2 = Instant::now();
+            rx.recv()
+                .map_err(|e| BackendError::Execution(e.to_string()))?
+                .map_err(|e| BackendError::Execution(format!("reading results back: {e}")))?;
+            {
+                let view = slice
+                    .get_mapped_range()
+                    .map_err(|e| BackendError::Execution(format!("reading results back: {e}")))?;
+                let dst = &mut result[task0 * OUT_PER_TASK..(task0 + n) * OUT_PER_TASK];
+                for (d, c) in dst.iter_mut().zip(view.chunks_exact(8)) {
+                    *d = f64::from_le_bytes(c.try_into().expect("8 bytes"));
+                }
+            }
+            readback.unmap();
+            t.download += t2.elapsed();
+            t.dispatches += 1;
+            task0 += n;
+        }
+        t.tasks += ntasks as u64;
+        Ok(result)
+    }
+}
+
+impl Backend for GpuBackend {
+    fn loop_responses(
+        &self,
+        jobs: &[ResponseJob<'_>],
+    ) -> Result<Vec<Vec<LoopMatrix>>, BackendError> {
+        let mut t = GpuTimings::default();
+        let mut out: Vec<Vec<LoopMatrix>> = Vec::with_capacity(jobs.len());
+        // Groups of cases whose packed inputs each fit one binding.
+        let mut start = 0;
+        while start < jobs.len() {
+            let t0 = Instant::now();
+            let group = Packed::new(&jobs[start..], self.max_binding)?;
+            t.pack += t0.elapsed();
+            let values = self.run_group(&group, &mut t)?;
+            let t2 = Instant::now();
+            let mut task = 0;
+            for job in &jobs[start..start + group.ncases] {
+                let mut v = Vec::with_capacity(job.grid.len());
+                for _ in job.grid {
+                    let s = &values[task * OUT_PER_TASK..(task + 1) * OUT_PER_TASK];
+                    let mut l = [[c64::new(0.0, 0.0); 7]; 7];
+                    for (i, row) in l.iter_mut().enumerate() {
+                        for (j, z) in row.iter_mut().enumerate() {
+                            *z = c64::new(s[2 * (7 * i + j)], s[2 * (7 * i + j) + 1]);
+                        }
+                    }
+                    v.push(l);
+                    task += 1;
+                }
+                out.push(v);
+            }
+            t.download += t2.elapsed();
+            start += group.ncases;
+        }
+        let mut acc = self.timings.lock().unwrap_or_else(|e| e.into_inner());
+        acc.pack += t.pack;
+        acc.upload += t.upload;
+        acc.kernels += t.kernels;
+        acc.download += t.download;
+        acc.tasks += t.tasks;
+        acc.dispatches += t.dispatches;
+        Ok(out)
+    }
+    fn name(&self) -> &'static str {
+        "gpu"
+    }
+    fn device(&self) -> String {
+        self.adapter.describe()
+    }
+}
+
+/// The inputs of one group of cases, as the shader reads them.
+struct Packed {
+    ncases: usize,
+    ints: Vec<u32>,
+    reals: Vec<f64>,
+    cases: Vec<u32>,
+    task_case: Vec<u32>,
+    taskf: Vec<f64>,
+    taskf_stride: u32,
+    scratch_len: u32,
+}
+
+impl Packed {
+    /// Packs as many leading `jobs` (at least one) as fit `max_binding` bytes per array.
+    fn new(jobs: &[ResponseJob<'_>], max_binding: u64) -> Result<Packed, BackendError> {
+        let mut flats: Vec<(FlatResponse, FlatResponse)> = Vec::new();
+        let (mut n_ints, mut n_reals, mut n_tasks) = (0u64, 0u64, 0u64);
+        let mut stride = 1usize;
+        for job in jobs {
+            let (p, k) = (job.plant.flatten(), job.controller.flatten());
+            check_shapes(&p, &k)?;
+            let s = stride.max(1 + 2 * (p.delays_s.len() + k.delays_s.len()));
+            let ni = n_ints + (p.ints.len() + k.ints.len()) as u64;
+            let nr = n_reals + (p.reals.len() + k.reals.len()) as u64;
+            let nt = n_tasks + job.grid.len() as u64;
+            let fits = ni * 4 <= max_binding
+                && nr * 8 <= max_binding
+                && nt * s as u64 * 8 <= max_binding
+                && nt * 4 <= max_binding;
+            if !fits {
+                if flats.is_empty() {
+                    return Err(BackendError::TooLarge(format!(
+                        "one case's response data ({ni} ints, {nr} reals, {nt} frequencies) \
+                         exceeds the adapter's {max_binding}-byte bindings"
+                    )));
+                }
+                break;
+            }
+            (n_ints, n_reals, n_tasks, stride) = (ni, nr, nt, s);
+            flats.push((p, k));
+        }
+        let mut packed = Packed {
+            ncases: flats.len(),
+            ints: Vec::with_capacity(n_ints as usize),
+            reals: Vec::with_capacity(n_reals as usize),
+            cases: Vec::with_capacity(4 * flats.len()),
+            task_case: Vec::with_capacity(n_tasks as usize),
+            taskf: Vec::with_capacity(n_tasks as usize * stride),
+            taskf_stride: stride as u32,
+            scratch_len: 0,
+        };
+        for (c, ((p, k), job)) in flats.iter().zip(jobs).enumerate() {
+            for f in [p, k] {
+                packed.cases.push(packed.ints.len() as u32);
+                packed.cases.push(packed.reals.len() as u32);
+                packed.ints.extend_from_slice(&f.ints);
+                packed.reals.extend_from_slice(&f.reals);
+            }
+            let (pp, pm) = p.shape();
+            let (kp, km) = k.shape();
+            let need = p.scratch_len().max(k.scratch_len()) + 2 * (pp * pm + kp * km);
+            packed.scratch_len = packed.scratch_len.max(need as u32);
+            let taus: Vec<f64> = p.delays_s.iter().chain(&k.delays_s).copied().collect();
+            for &w in job.grid {
+                packed.task_case.push(c as u32);
+                let row0 = packed.taskf.len();
+                packed.taskf.push(w);
+                for &tau in &taus {
+                    // e^{−jωτ}, as BlockResponse::eval_into forms it.
+                    let (s, co) = (w * tau).sin_cos();
+                    packed.taskf.push(co);
+                    packed.taskf.push(-s);
+                }
+                packed.taskf.resize(row0 + stride, 0.0);
+            }
+        }
+        // Bindings may not be empty.
+        for v in [&mut packed.ints, &mut packed.cases, &mut packed.task_case] {
+            if v.is_empty() {
+                v.push(0);
+            }
+        }
+        for v in [&mut packed.reals, &mut packed.taskf] {
+            if v.is_empty() {
+                v.push(0.0);
+            }
+        }
+        Ok(packed)
+    }
+}
+
+/// The shader forms the 7×7 product K·P: P must have 7 inputs, K 7 outputs, and K's inputs
+/// must be P's outputs.
+fn check_shapes(p: &FlatResponse, k: &FlatResponse) -> Result<(), BackendError> {
+    let (pp, pm) = p.shape();
+    let (kp, km) = k.shape();
+    if pm != 7 || kp != 7 || km != pp {
+        return Err(BackendError::Execution(format!(
+            "response shapes do not form a 7-loop L = −K·P: P is {pp}×{pm}, K is {kp}×{km}"
+        )));
+    }
+    Ok(())
+}
+
+fn bytes_u32(v: &[u32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn bytes_f64(v: &[f64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
