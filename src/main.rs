@@ -194,6 +194,14 @@ struct ExportArgs {
 pub(crate) fn gpu_backend(
     choice: disperse_kernels::BackendChoice,
 ) -> Result<Option<std::sync::Arc<disperse_kernels::GpuBackend>>> {
+    if choice == disperse_kernels::BackendChoice::Cpu {
+        return Ok(None);
+    }
+    // Mesa's Vulkan drivers complain on stderr when a headless machine has no runtime
+    // directory (they look for a display server); give them one.
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    }
     let selected = disperse_kernels::select(choice, &mut |line| eprintln!("disperse: {line}"))?;
     Ok(match selected {
         disperse_kernels::Selected::Cpu => None,

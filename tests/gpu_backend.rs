@@ -1,0 +1,366 @@
+//! The GPU backend end to end: the same Shuttle dispersion sweeps run with `--backend cpu`
+//! and `--backend gpu` give the same margins (GM within 0.05 dB, PM within 0.1°, delay margins
+//! within 0.1 %), identical eigenvalues (computed on the CPU in both) and identical
+//! limit-cycle verdicts; backend selection and its failures.
+//!
+//! On a machine without a GPU the GPU backend runs on Mesa's software Vulkan (lavapipe), which
+//! `.ci/run` installs; without any Vulkan adapter with f64 shaders these tests fail and say so.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use arrow_array::{Array, BooleanArray, Float64Array, RecordBatch, StringArray, UInt64Array};
+use common::{disperse, path_str, scratch};
+use disperse_reports::results::read_parquet;
+
+/// 200 rigid-model cases with the describing-function check, over the aero and mass
+/// parameters the rigid model uses.
+const RIGID: &str = r#"
+[sweep]
+name = "gpu-equivalence-rigid"
+vehicle = "builtin:shuttle-entry"
+sampler = "lhs"
+cases = 200
+seed = 11
+
+[analysis]
+model = "rigid"
+
+[[param]]
+path = "flight.qbar_psf"
+range = { from = 2.0, to = 12.0 }
+
+[[param]]
+path = "aero.cm_alpha_per_deg"
+scale = { from = 0.5, to = 1.5 }
+
+[[param]]
+path = "aero.cn_beta_per_deg"
+scale = { from = 0.6, to = 1.4 }
+
+[[param]]
+path = "aero.cl_beta_per_deg"
+scale = { from = 0.6, to = 1.4 }
+"#;
+
+/// 12 full-model cases (flex modes, actuators, sensors, exact delays) with the check.
+const FULL: &str = r#"
+[sweep]
+name = "gpu-equivalence-full"
+vehicle = "builtin:shuttle-entry"
+sampler = "lhs"
+cases = 12
+seed = 5
+
+[[param]]
+path = "flight.qbar_psf"
+range = { from = 2.0, to = 10.0 }
+
+[[param]]
+path = "flex.frequency_scale"
+range = { from = 0.8, to = 1.2 }
+
+[[param]]
+path = "sensors.gyro.delay_s"
+range = { from = 0.0, to = 0.06 }
+"#;
+
+fn gpu_missing_help(stderr: &str) -> String {
+    format!(
+        "the GPU backend needs a Vulkan adapter with f64 shaders; without a GPU install Mesa's \
+         software one (apt-get install mesa-vulkan-drivers libvulkan1). stderr:\n{stderr}"
+    )
+}
+
+fn sweep(spec: &Path, out: &Path, backend: &str) -> String {
+    let o = disperse(&[
+        "sweep",
+        path_str(spec),
+        "--out",
+        path_str(out),
+        "--backend",
+        backend,
+        "--batch-size",
+        "64",
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(
+        o.status.success(),
+        "sweep --backend {backend} failed: {}",
+        if backend == "gpu" {
+            gpu_missing_help(&stderr)
+        } else {
+            stderr.clone()
+        }
+    );
+    stderr
+}
+
+fn batches(dir: &Path, table: &str) -> Vec<RecordBatch> {
+    let mut files: Vec<_> = std::fs::read_dir(dir.join(table))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    files.iter().flat_map(|f| read_parquet(f).unwrap()).collect()
+}
+
+fn f64s<'a>(b: &'a RecordBatch, name: &str) -> &'a Float64Array {
+    b.column_by_name(name)
+        .unwrap_or_else(|| panic!("column {name}"))
+        .as_any()
+        .downcast_ref()
+        .unwrap()
+}
+
+fn strs<'a>(b: &'a RecordBatch, name: &str) -> &'a StringArray {
+    b.column_by_name(name).unwrap().as_any().downcast_ref().unwrap()
+}
+
+fn bools<'a>(b: &'a RecordBatch, name: &str) -> &'a BooleanArray {
+    b.column_by_name(name).unwrap().as_any().downcast_ref().unwrap()
+}
+
+fn ids(b: &RecordBatch) -> &UInt64Array {
+    b.column(0).as_any().downcast_ref().unwrap()
+}
+
+type Key = (u64, String, String);
+
+/// Rows of `table` keyed by (case, config, loop), with the named float and bool columns.
+fn keyed(dir: &Path, table: &str, floats: &[&str], flags: &[&str]) -> BTreeMap<Key, (Vec<Option<f64>>, Vec<Option<bool>>)> {
+    let mut out = BTreeMap::new();
+    for b in batches(dir, table) {
+        for r in 0..b.num_rows() {
+            let key = (
+                ids(&b).value(r),
+                strs(&b, "config").value(r).to_owned(),
+                strs(&b, "loop").value(r).to_owned(),
+            );
+            let fs = floats
+                .iter()
+                .map(|c| {
+                    let a = f64s(&b, c);
+                    (!a.is_null(r)).then(|| a.value(r))
+                })
+                .collect();
+            let bs = flags
+                .iter()
+                .map(|c| {
+                    let a = bools(&b, c);
+                    (!a.is_null(r)).then(|| a.value(r))
+                })
+                .collect();
+            assert!(out.insert(key, (fs, bs)).is_none(), "{table}: duplicate row");
+        }
+    }
+    out
+}
+
+/// Largest |a − b| over paired values (equal infinities and equal nulls count as 0; a null
+/// against a number, or a finite value against an infinite one, as infinity).
+fn worst_abs(a: Option<f64>, b: Option<f64>) -> f64 {
+    match (a, b) {
+        (None, None) => 0.0,
+        (Some(x), Some(y)) if x == y => 0.0,
+        (Some(x), Some(y)) if x.is_finite() && y.is_finite() => (x - y).abs(),
+        _ => f64::INFINITY,
+    }
+}
+
+/// Compares two datasets of the same spec, one per backend; returns a line of statistics.
+fn compare(cpu: &Path, gpu: &Path) -> String {
+    const M: [&str; 5] = ["gm_low_db", "gm_high_db", "pm_deg", "dm_s", "flex_gm_db"];
+    let a = keyed(cpu, "margins", &M, &[]);
+    let b = keyed(gpu, "margins", &M, &[]);
+    assert_eq!(a.len(), b.len());
+    assert!(!a.is_empty());
+    let mut worst = [0.0f64; 5];
+    let mut equal = 0usize;
+    for (k, (va, _)) in &a {
+        let (vb, _) = b.get(k).unwrap_or_else(|| panic!("{k:?} missing from the GPU run"));
+        for (i, (x, y)) in va.iter().zip(vb).enumerate() {
+            let d = worst_abs(*x, *y);
+            // The delay margin is compared relative to its size.
+            let d = if i == 3 {
+                d / x.unwrap_or(1.0).abs().max(1e-12)
+            } else {
+                d
+            };
+            worst[i] = worst[i].max(d);
+            equal += usize::from(x.map(f64::to_bits) == y.map(f64::to_bits));
+        }
+    }
+    let limits = [0.05, 0.05, 0.1, 1e-3, 0.05];
+    for i in 0..5 {
+        assert!(
+            worst[i] <= limits[i],
+            "{}: GPU and CPU differ by {} (limit {})",
+            M[i],
+            worst[i],
+            limits[i]
+        );
+    }
+    // Limit cycles: the same verdicts; amplitudes and frequencies to 1e-6 relative.
+    const LF: [&str; 2] = ["amplitude", "freq_rad_s"];
+    let la = keyed(cpu, "limit_cycles", &LF, &["predicted"]);
+    let lb = keyed(gpu, "limit_cycles", &LF, &["predicted"]);
+    assert_eq!(la.len(), lb.len());
+    let mut predicted = 0;
+    for (k, (fa, ba)) in &la {
+        let (fb, bb) = &lb[k];
+        assert_eq!(ba, bb, "{k:?}: limit-cycle verdict differs between backends");
+        predicted += usize::from(ba[0] == Some(true));
+        for (x, y) in fa.iter().zip(fb) {
+            let d = worst_abs(*x, *y) / x.unwrap_or(1.0).abs().max(1e-12);
+            assert!(d <= 1e-6, "{k:?}: limit cycle differs by {d:e} relative");
+        }
+    }
+    // Eigenvalues are computed on the CPU either way: bit for bit.
+    let eig = |dir: &Path| -> Vec<(u64, u64, u64)> {
+        batches(dir, "eigenvalues")
+            .iter()
+            .flat_map(|b| {
+                (0..b.num_rows())
+                    .map(|r| {
+                        (
+                            ids(b).value(r),
+                            f64s(b, "re").value(r).to_bits(),
+                            f64s(b, "im").value(r).to_bits(),
+                        )
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    };
+    assert_eq!(eig(cpu), eig(gpu), "eigenvalues differ between backends");
+    format!(
+        "{} loop rows: worst |ΔGM low| {:.1e} dB, |ΔGM high| {:.1e} dB, |ΔPM| {:.1e}°, ΔDM {:.1e} relative, |Δflex GM| {:.1e} dB; {} of {} values bit-identical; {} limit-cycle rows ({} predicted) with identical verdicts",
+        a.len(),
+        worst[0],
+        worst[1],
+        worst[2],
+        worst[3],
+        worst[4],
+        equal,
+        5 * a.len(),
+        la.len(),
+        predicted
+    )
+}
+
+fn manifest_backend(dir: &Path) -> serde_json::Value {
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
+    m["backend"].clone()
+}
+
+fn run_pair(name: &str, spec_text: &str) {
+    let dir = scratch(name);
+    let spec = dir.join("spec.toml");
+    std::fs::write(&spec, spec_text).unwrap();
+    let (cpu, gpu) = (dir.join("cpu"), dir.join("gpu"));
+    sweep(&spec, &cpu, "cpu");
+    let stderr = sweep(&spec, &gpu, "gpu");
+    assert!(
+        stderr.contains("backend: gpu ("),
+        "the GPU run names its adapter: {stderr}"
+    );
+    let stats = compare(&cpu, &gpu);
+    eprintln!("{name}: {stats}");
+    assert_eq!(manifest_backend(&cpu)["name"], "cpu");
+    let b = manifest_backend(&gpu);
+    assert_eq!(b["name"], "gpu");
+    assert!(
+        b["adapter"].as_str().is_some_and(|a| a.contains("f64 shaders")),
+        "the manifest records the adapter: {b}"
+    );
+}
+
+#[test]
+fn rigid_sweep_on_the_gpu_matches_the_cpu() {
+    run_pair("gpu-rigid", RIGID);
+}
+
+#[test]
+fn full_sweep_on_the_gpu_matches_the_cpu() {
+    run_pair("gpu-full", FULL);
+}
+
+#[test]
+fn analyze_on_the_gpu_matches_the_cpu() {
+    let run = |backend: &str| -> serde_json::Value {
+        let o = disperse(&["analyze", "--json", "--backend", backend]);
+        assert!(
+            o.status.success(),
+            "analyze --backend {backend}: {}",
+            gpu_missing_help(&String::from_utf8_lossy(&o.stderr))
+        );
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let (c, g) = (run("cpu"), run("gpu"));
+    let (lc, lg) = (c["margins"].as_array().unwrap(), g["margins"].as_array().unwrap());
+    assert_eq!(lc.len(), 14);
+    assert_eq!(lc.len(), lg.len());
+    for (a, b) in lc.iter().zip(lg) {
+        assert_eq!(a["config"], b["config"]);
+        assert_eq!(a["loop"], b["loop"]);
+        for (key, tol) in [("pm_deg", 0.1), ("gm_high_db", 0.05), ("flex_gm_db", 0.05)] {
+            let (x, y) = (a[key].as_f64(), b[key].as_f64());
+            assert!(
+                worst_abs(x, y) <= tol,
+                "{} {} {key}: cpu {x:?}, gpu {y:?}",
+                a["config"],
+                a["loop"]
+            );
+        }
+    }
+    let verdicts = |v: &serde_json::Value| -> Vec<(String, bool)> {
+        v["limit_cycles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| (format!("{} {}", r["config"], r["loop"]), r["predicted"].as_bool().unwrap()))
+            .collect()
+    };
+    assert_eq!(verdicts(&c), verdicts(&g));
+}
+
+#[test]
+fn backend_selection_without_an_adapter() {
+    // A Vulkan loader pointed at no driver finds no adapter.
+    let run = |backend: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_disperse"))
+            .args(["analyze", "--no-df", "--json", "--backend", backend])
+            .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
+            .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
+            .output()
+            .unwrap()
+    };
+    let gpu = run("gpu");
+    assert_eq!(gpu.status.code(), Some(2), "--backend gpu without an adapter exits 2");
+    let err = String::from_utf8_lossy(&gpu.stderr);
+    assert!(err.contains("no usable GPU adapter"), "{err}");
+    assert!(gpu.stdout.is_empty());
+    // auto falls back to the CPU, in one line saying so, and still analyses.
+    let auto = run("auto");
+    assert!(auto.status.success());
+    let err = String::from_utf8_lossy(&auto.stderr);
+    let lines: Vec<&str> = err.lines().filter(|l| l.contains("backend:")).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(lines[0].contains("backend: cpu ("), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&auto.stdout).unwrap();
+    assert_eq!(v["margins"].as_array().unwrap().len(), 14);
+    // A software adapter is not taken by auto.
+    let auto = disperse(&["analyze", "--no-df", "--json", "--backend", "auto"]);
+    let err = String::from_utf8_lossy(&auto.stderr);
+    if err.contains("Cpu") || err.contains("software") {
+        assert!(err.contains("backend: cpu ("), "auto must not pick a software adapter: {err}");
+    }
+    // An unknown backend is a usage error.
+    let bad = disperse(&["analyze", "--backend", "tpu"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown backend `tpu`"));
+}
