@@ -65,6 +65,12 @@ fn sweep_of(model: Model, cases: u64, df: bool) -> Result<Sweep> {
     spec.cases = cases;
     spec.analysis.model = model;
     spec.analysis.describing_function = df;
+    if model == Model::Rigid {
+        // The dispersions of flex, sensors and actuators mean nothing to the rigid model
+        // (and a rigid sweep refuses them): the rigid benchmark disperses the rest.
+        spec.params
+            .retain(|p| disperse_sweeps::params::rigid_ignores(p.path.as_str()).is_none());
+    }
     Ok(Sweep::from_spec(DEFAULT_SPEC_NAME, DEFAULT_SPEC, spec)?)
 }
 

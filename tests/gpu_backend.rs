@@ -104,7 +104,10 @@ fn batches(dir: &Path, table: &str) -> Vec<RecordBatch> {
         .map(|e| e.unwrap().path())
         .collect();
     files.sort();
-    files.iter().flat_map(|f| read_parquet(f).unwrap()).collect()
+    files
+        .iter()
+        .flat_map(|f| read_parquet(f).unwrap())
+        .collect()
 }
 
 fn f64s<'a>(b: &'a RecordBatch, name: &str) -> &'a Float64Array {
@@ -116,11 +119,19 @@ fn f64s<'a>(b: &'a RecordBatch, name: &str) -> &'a Float64Array {
 }
 
 fn strs<'a>(b: &'a RecordBatch, name: &str) -> &'a StringArray {
-    b.column_by_name(name).unwrap().as_any().downcast_ref().unwrap()
+    b.column_by_name(name)
+        .unwrap()
+        .as_any()
+        .downcast_ref()
+        .unwrap()
 }
 
 fn bools<'a>(b: &'a RecordBatch, name: &str) -> &'a BooleanArray {
-    b.column_by_name(name).unwrap().as_any().downcast_ref().unwrap()
+    b.column_by_name(name)
+        .unwrap()
+        .as_any()
+        .downcast_ref()
+        .unwrap()
 }
 
 fn ids(b: &RecordBatch) -> &UInt64Array {
@@ -130,7 +141,12 @@ fn ids(b: &RecordBatch) -> &UInt64Array {
 type Key = (u64, String, String);
 
 /// Rows of `table` keyed by (case, config, loop), with the named float and bool columns.
-fn keyed(dir: &Path, table: &str, floats: &[&str], flags: &[&str]) -> BTreeMap<Key, (Vec<Option<f64>>, Vec<Option<bool>>)> {
+fn keyed(
+    dir: &Path,
+    table: &str,
+    floats: &[&str],
+    flags: &[&str],
+) -> BTreeMap<Key, (Vec<Option<f64>>, Vec<Option<bool>>)> {
     let mut out = BTreeMap::new();
     for b in batches(dir, table) {
         for r in 0..b.num_rows() {
@@ -153,7 +169,10 @@ fn keyed(dir: &Path, table: &str, floats: &[&str], flags: &[&str]) -> BTreeMap<K
                     (!a.is_null(r)).then(|| a.value(r))
                 })
                 .collect();
-            assert!(out.insert(key, (fs, bs)).is_none(), "{table}: duplicate row");
+            assert!(
+                out.insert(key, (fs, bs)).is_none(),
+                "{table}: duplicate row"
+            );
         }
     }
     out
@@ -180,7 +199,9 @@ fn compare(cpu: &Path, gpu: &Path) -> String {
     let mut worst = [0.0f64; 5];
     let mut equal = 0usize;
     for (k, (va, _)) in &a {
-        let (vb, _) = b.get(k).unwrap_or_else(|| panic!("{k:?} missing from the GPU run"));
+        let (vb, _) = b
+            .get(k)
+            .unwrap_or_else(|| panic!("{k:?} missing from the GPU run"));
         for (i, (x, y)) in va.iter().zip(vb).enumerate() {
             let d = worst_abs(*x, *y);
             // The delay margin is compared relative to its size.
@@ -211,7 +232,10 @@ fn compare(cpu: &Path, gpu: &Path) -> String {
     let mut predicted = 0;
     for (k, (fa, ba)) in &la {
         let (fb, bb) = &lb[k];
-        assert_eq!(ba, bb, "{k:?}: limit-cycle verdict differs between backends");
+        assert_eq!(
+            ba, bb,
+            "{k:?}: limit-cycle verdict differs between backends"
+        );
         predicted += usize::from(ba[0] == Some(true));
         for (x, y) in fa.iter().zip(fb) {
             let d = worst_abs(*x, *y) / x.unwrap_or(1.0).abs().max(1e-12);
@@ -274,7 +298,9 @@ fn run_pair(name: &str, spec_text: &str) {
     let b = manifest_backend(&gpu);
     assert_eq!(b["name"], "gpu");
     assert!(
-        b["adapter"].as_str().is_some_and(|a| a.contains("f64 shaders")),
+        b["adapter"]
+            .as_str()
+            .is_some_and(|a| a.contains("f64 shaders")),
         "the manifest records the adapter: {b}"
     );
 }
@@ -301,7 +327,10 @@ fn analyze_on_the_gpu_matches_the_cpu() {
         serde_json::from_slice(&o.stdout).unwrap()
     };
     let (c, g) = (run("cpu"), run("gpu"));
-    let (lc, lg) = (c["margins"].as_array().unwrap(), g["margins"].as_array().unwrap());
+    let (lc, lg) = (
+        c["margins"].as_array().unwrap(),
+        g["margins"].as_array().unwrap(),
+    );
     assert_eq!(lc.len(), 14);
     assert_eq!(lc.len(), lg.len());
     for (a, b) in lc.iter().zip(lg) {
@@ -322,7 +351,12 @@ fn analyze_on_the_gpu_matches_the_cpu() {
             .as_array()
             .unwrap()
             .iter()
-            .map(|r| (format!("{} {}", r["config"], r["loop"]), r["predicted"].as_bool().unwrap()))
+            .map(|r| {
+                (
+                    format!("{} {}", r["config"], r["loop"]),
+                    r["predicted"].as_bool().unwrap(),
+                )
+            })
             .collect()
     };
     assert_eq!(verdicts(&c), verdicts(&g));
@@ -340,7 +374,11 @@ fn backend_selection_without_an_adapter() {
             .unwrap()
     };
     let gpu = run("gpu");
-    assert_eq!(gpu.status.code(), Some(2), "--backend gpu without an adapter exits 2");
+    assert_eq!(
+        gpu.status.code(),
+        Some(2),
+        "--backend gpu without an adapter exits 2"
+    );
     let err = String::from_utf8_lossy(&gpu.stderr);
     assert!(err.contains("no usable GPU adapter"), "{err}");
     assert!(gpu.stdout.is_empty());
@@ -357,10 +395,69 @@ fn backend_selection_without_an_adapter() {
     let auto = disperse(&["analyze", "--no-df", "--json", "--backend", "auto"]);
     let err = String::from_utf8_lossy(&auto.stderr);
     if err.contains("Cpu") || err.contains("software") {
-        assert!(err.contains("backend: cpu ("), "auto must not pick a software adapter: {err}");
+        assert!(
+            err.contains("backend: cpu ("),
+            "auto must not pick a software adapter: {err}"
+        );
     }
     // An unknown backend is a usage error.
     let bad = disperse(&["analyze", "--backend", "tpu"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown backend `tpu`"));
+}
+
+#[test]
+fn bench_measures_the_cpu_and_the_gpu_path_in_one_run() {
+    let o = disperse(&[
+        "bench",
+        "--cases",
+        "6",
+        "--model",
+        "both",
+        "--no-df",
+        "--backend",
+        "gpu",
+        "--json",
+    ]);
+    assert!(
+        o.status.success(),
+        "bench: {}",
+        gpu_missing_help(&String::from_utf8_lossy(&o.stderr))
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = v["sweeps"].as_array().unwrap();
+    let kinds: Vec<(String, String)> = rows
+        .iter()
+        .map(|r| {
+            (
+                r["model"].as_str().unwrap().to_owned(),
+                r["backend"].as_str().unwrap().to_owned(),
+            )
+        })
+        .collect();
+    let want = [
+        ("rigid", "cpu"),
+        ("rigid", "gpu"),
+        ("full", "cpu"),
+        ("full", "gpu"),
+    ];
+    assert_eq!(
+        kinds,
+        want.map(|(m, b)| (m.to_owned(), b.to_owned())).to_vec()
+    );
+    for r in rows {
+        assert_eq!(r["cases"], 6, "{r}");
+        assert_eq!(r["failed"], 0, "{r}");
+        assert!(r["cases_per_s"].as_f64().unwrap() > 0.0);
+        if r["backend"] == "gpu" {
+            let g = &r["gpu"];
+            // Every grid point of every case went through the GPU.
+            assert!(g["tasks"].as_u64().unwrap() >= 6 * 100, "{g}");
+            assert!(g["dispatches"].as_u64().unwrap() >= 1);
+            for k in ["pack_s", "upload_s", "kernels_s", "download_s"] {
+                assert!(g[k].as_f64().unwrap() >= 0.0, "{k}: {g}");
+            }
+            assert!(r["speedup_over_cpu"].as_f64().unwrap().is_finite());
+        }
+    }
 }

@@ -325,9 +325,25 @@ fn guarded<T>(f: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
     })
 }
 
+/// Sub-batches a GPU batch is cut into, so that the GPU works on one while the pool prepares
+/// the next and finishes the previous.
+const GPU_STAGES: usize = 4;
+
+/// A case prepared for the GPU: its parameter values, the prepared analysis (or its error)
+/// and the CPU seconds spent so far.
+type PreparedRow = (
+    u64,
+    Vec<f64>,
+    Result<(PreparedCase, Option<Arc<RcsDescribing>>), String>,
+    f64,
+);
+
 /// A batch with its frequency responses on the GPU: every case prepared on the pool (model,
-/// eigenvalues, grid), L(jω) on all their grids in one backend call, then each case finished
-/// on the pool (margins, refinement, limit cycles). Results equal the CPU path's to rounding.
+/// eigenvalues, grid), L(jω) on all their grids in backend calls, then each case finished on
+/// the pool (margins, refinement, limit cycles). Results equal the CPU path's to rounding.
+///
+/// Double-buffered: the batch is cut into [`GPU_STAGES`] sub-batches; while a thread waits on
+/// the GPU for sub-batch i, the pool prepares i + 1 and finishes i − 1.
 fn analyse_batch_gpu(
     pool: &rayon::ThreadPool,
     gpu: &disperse_kernels::GpuBackend,
@@ -337,65 +353,97 @@ fn analyse_batch_gpu(
     ids: &[u64],
 ) -> Result<Vec<(CaseRecord, f64)>, RunError> {
     use disperse_kernels::{Backend, ResponseJob};
-    type Prepared = (PreparedCase, Option<Arc<RcsDescribing>>);
-    let prepared: Vec<(Vec<f64>, Result<Prepared, String>, f64)> = pool.install(|| {
-        ids.par_iter()
-            .map(|&k| {
-                let t0 = Instant::now();
-                let values = sweep.plan.values(k);
-                let p = guarded(|| {
-                    let (v, opts, tables) = case_inputs(sweep, df, k, &values)?;
-                    let p = prepare_case(&v, design, &opts).map_err(|e| e.to_string())?;
-                    Ok((p, tables))
-                });
-                (values, p, t0.elapsed().as_secs_f64())
-            })
-            .collect()
-    });
-    let t0 = Instant::now();
-    let jobs: Vec<ResponseJob<'_>> = prepared
-        .iter()
-        .filter_map(|(_, p, _)| p.as_ref().ok())
-        .map(|(p, _)| {
-            let (plant, controller) = p.model.responses();
-            ResponseJob {
-                plant,
-                controller,
-                grid: &p.grid,
-            }
+    let prepare = |ids: &[u64]| -> Vec<PreparedRow> {
+        pool.install(|| {
+            ids.par_iter()
+                .map(|&k| {
+                    let t0 = Instant::now();
+                    let values = sweep.plan.values(k);
+                    let p = guarded(|| {
+                        let (v, opts, tables) = case_inputs(sweep, df, k, &values)?;
+                        let p = prepare_case(&v, design, &opts).map_err(|e| e.to_string())?;
+                        Ok((p, tables))
+                    });
+                    (k, values, p, t0.elapsed().as_secs_f64())
+                })
+                .collect()
         })
-        .collect();
-    let mut responses = gpu.loop_responses(&jobs)?.into_iter();
-    drop(jobs);
-    // The GPU time, shared out evenly over the cases that used it.
-    let gpu_share = t0.elapsed().as_secs_f64() / ids.len().max(1) as f64;
-    let inputs: Vec<_> = ids
-        .iter()
-        .zip(prepared)
-        .map(|(&k, (values, p, secs))| {
-            let l = p
-                .is_ok()
-                .then(|| responses.next().expect("one response per prepared case"));
-            (k, values, p, l, secs)
-        })
-        .collect();
-    Ok(pool.install(|| {
-        inputs
-            .into_par_iter()
-            .map(|(k, values, p, l, secs)| {
-                let t0 = Instant::now();
-                let outcome = p.and_then(|(p, tables)| {
-                    guarded(|| p.finish(l, tables.as_deref()).map_err(|e| e.to_string()))
-                });
-                let record = CaseRecord {
-                    case_id: k,
-                    values,
-                    outcome,
-                };
-                (record, secs + gpu_share + t0.elapsed().as_secs_f64())
+    };
+    let finish = |rows: Vec<PreparedRow>,
+                  responses: Vec<Vec<disperse_engine::analysis::LoopMatrix>>,
+                  gpu_s: f64|
+     -> Vec<(CaseRecord, f64)> {
+        // The GPU time, shared out evenly over the cases of the sub-batch.
+        let share = gpu_s / rows.len().max(1) as f64;
+        let mut responses = responses.into_iter();
+        let inputs: Vec<_> = rows
+            .into_iter()
+            .map(|(k, values, p, secs)| {
+                let l = p
+                    .is_ok()
+                    .then(|| responses.next().expect("one response per prepared case"));
+                (k, values, p, l, secs)
             })
-            .collect()
-    }))
+            .collect();
+        pool.install(|| {
+            inputs
+                .into_par_iter()
+                .map(|(k, values, p, l, secs)| {
+                    let t0 = Instant::now();
+                    let outcome = p.and_then(|(p, tables)| {
+                        guarded(|| p.finish(l, tables.as_deref()).map_err(|e| e.to_string()))
+                    });
+                    let record = CaseRecord {
+                        case_id: k,
+                        values,
+                        outcome,
+                    };
+                    (record, secs + share + t0.elapsed().as_secs_f64())
+                })
+                .collect()
+        })
+    };
+    let chunks: Vec<&[u64]> = ids.chunks(ids.len().div_ceil(GPU_STAGES).max(1)).collect();
+    let mut out = Vec::with_capacity(ids.len());
+    let mut current = chunks.first().map(|c| prepare(c));
+    let mut previous: Option<(Vec<PreparedRow>, Vec<Vec<_>>, f64)> = None;
+    for i in 0..chunks.len() {
+        let rows = current.take().expect("prepared sub-batch");
+        let jobs: Vec<ResponseJob<'_>> = rows
+            .iter()
+            .filter_map(|(_, _, p, _)| p.as_ref().ok())
+            .map(|(p, _)| {
+                let (plant, controller) = p.model.responses();
+                ResponseJob {
+                    plant,
+                    controller,
+                    grid: &p.grid,
+                }
+            })
+            .collect();
+        let (responses, next, finished) = std::thread::scope(|scope| {
+            let on_gpu = scope.spawn(|| {
+                let t0 = Instant::now();
+                gpu.loop_responses(&jobs)
+                    .map(|r| (r, t0.elapsed().as_secs_f64()))
+            });
+            let next = chunks.get(i + 1).map(|c| prepare(c));
+            let finished = previous.take().map(|(r, l, s)| finish(r, l, s));
+            let responses = on_gpu
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p));
+            (responses, next, finished)
+        });
+        drop(jobs);
+        out.extend(finished.into_iter().flatten());
+        let (responses, gpu_s) = responses?;
+        previous = Some((rows, responses, gpu_s));
+        current = next;
+    }
+    if let Some((r, l, s)) = previous {
+        out.extend(finish(r, l, s));
+    }
+    Ok(out)
 }
 
 /// The manifest of a new run.
