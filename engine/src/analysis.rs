@@ -598,7 +598,9 @@ impl PreparedCase {
     /// Margins (and, with `df`, the limit-cycle check) of a prepared case. `grid_values`, when
     /// given, holds L(jω) at every point of [`grid`](Self::grid), in order, from a batched
     /// backend; any other frequency the searches need is evaluated here. Without it,
-    /// everything is evaluated here; the results are the same either way.
+    /// everything is evaluated here. Values equal to [`CaseModel::loop_matrix`]'s give the
+    /// same results either way (the GPU's differ from them at rounding level, and so do its
+    /// results).
     pub fn finish(
         self,
         grid_values: Option<Vec<LoopMatrix>>,

@@ -4,7 +4,9 @@
 //! Batches are analysed one after another, the cases of a batch in parallel on rayon (one
 //! case per task, single-threaded linear algebra inside it), while a writer thread turns the
 //! previous batch into Parquet parts and rewrites the manifest. At most two batches are held
-//! in memory, whatever the size of the sweep.
+//! in memory, whatever the size of the sweep. With a GPU backend, a batch's frequency
+//! responses are computed on the GPU between a parallel prepare and a parallel finish stage
+//! (double-buffered over sub-batches; see `analyse_batch_gpu`).
 //!
 //! A batch's part files have fixed names, and the manifest, rewritten atomically after each
 //! batch, lists the batches that are complete. After a kill at any moment, `--resume` keeps
