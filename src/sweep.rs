@@ -143,6 +143,9 @@ impl Progress for Report {
 }
 
 pub fn sweep(args: &SweepArgs) -> Result<()> {
+    // First of all: a signal from here on stops the run cleanly (reading the spec and probing
+    // for a GPU take a moment, and a run stopped before its first batch is still resumable).
+    install_stop_handler();
     let (file, text) = match &args.spec {
         Some(p) => (
             p.display().to_string(),
@@ -166,7 +169,6 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
         threads: args.threads,
         gpu: crate::gpu_backend(args.backend)?,
     };
-    install_stop_handler();
     let progress = Report::new();
     let report = run(&sweep, &opts, &STOP, &progress)?;
     if let Some(holder) = &report.lock_taken_over {
