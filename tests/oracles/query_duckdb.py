@@ -1,9 +1,12 @@
 """Runs SQL with DuckDB over a results dataset, the five tables registered as views of their
-Parquet parts, for tests/query_cli.rs to compare with `disperse query --json`.
+Parquet parts, for tests/query_cli.rs to compare with `disperse query --json` and `--csv`.
 
 stdin: {"dir": DATASET, "queries": [SQL, ...]}
-stdout: {"results": [[{column: value, ...}, ...], ...]}; infinite and NaN floats as null
-(as arrow's JSON writer prints them).
+stdout: {"results": [{"columns": [NAME, ...],
+                      "rows": [{NAME: value, ...}, ...],
+                      "cells": [[value, ...], ...]}, ...]}
+`rows` has infinite and NaN floats as null (as arrow's JSON writer prints them); `cells` keeps
+them, as {"float": "inf" | "-inf" | "nan"}, to compare with the CSV output.
 """
 import json
 import math
@@ -13,9 +16,17 @@ import sys
 import duckdb
 
 
-def value(x):
+def json_value(x):
     if isinstance(x, float) and (math.isinf(x) or math.isnan(x)):
         return None
+    return x
+
+
+def cell(x):
+    if isinstance(x, float) and math.isnan(x):
+        return {"float": "nan"}
+    if isinstance(x, float) and math.isinf(x):
+        return {"float": "inf" if x > 0 else "-inf"}
     return x
 
 
@@ -24,12 +35,20 @@ def main():
     root = req["dir"]
     con = duckdb.connect()
     for t in ["cases", "margins", "crossovers", "limit_cycles", "eigenvalues"]:
-        con.execute(f"CREATE VIEW {t} AS SELECT * FROM read_parquet('{os.path.join(root, t)}/*.parquet')")
+        glob = os.path.join(root, t, "*.parquet").replace("'", "''")
+        con.execute(f"CREATE VIEW {t} AS SELECT * FROM read_parquet('{glob}')")
     results = []
     for q in req["queries"]:
         cur = con.execute(q)
         names = [d[0] for d in cur.description]
-        results.append([{n: value(v) for n, v in zip(names, row)} for row in cur.fetchall()])
+        rows = cur.fetchall()
+        results.append(
+            {
+                "columns": names,
+                "rows": [{n: json_value(v) for n, v in zip(names, row)} for row in rows],
+                "cells": [[cell(v) for v in row] for row in rows],
+            }
+        )
     json.dump({"results": results}, sys.stdout)
 
 
