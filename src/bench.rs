@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use disperse_sweeps::runner::{DEFAULT_SPEC, DEFAULT_SPEC_NAME};
+use disperse_sweeps::spec::TimeDomain;
 use disperse_sweeps::{run, Model, RunOptions, Shard, Silent, Spec, Sweep};
 use serde_json::json;
 
@@ -35,6 +36,10 @@ pub struct BenchArgs {
     /// path and on the GPU, in this run, with the GPU's time split.
     #[arg(long, default_value = "auto")]
     pub backend: disperse_kernels::BackendChoice,
+    /// With z, each model is also measured as a sampled-data (z-domain) sweep of the same
+    /// dispersions, with its cost against the continuous sweep of this run.
+    #[arg(long, value_enum, default_value = "s")]
+    pub domain: crate::zdomain::Domain,
     /// Internal: run one sweep of --cases and print its peak RSS (for --rss).
     #[arg(long, hide = true)]
     pub rss_child: bool,
@@ -60,11 +65,17 @@ fn usage() -> (f64, u64) {
     (0.0, 0)
 }
 
-fn sweep_of(model: Model, cases: u64, df: bool) -> Result<Sweep> {
+fn sweep_of(model: Model, cases: u64, df: bool, domain: TimeDomain) -> Result<Sweep> {
     let mut spec = Spec::parse(DEFAULT_SPEC_NAME, DEFAULT_SPEC)?;
     spec.cases = cases;
     spec.analysis.model = model;
     spec.analysis.describing_function = df;
+    spec.analysis.domain = domain;
+    if domain == TimeDomain::Z {
+        // The sampled model replaces the sensors' transport delays by its own.
+        spec.params
+            .retain(|p| disperse_sweeps::params::z_domain_ignores(p.path.as_str()).is_none());
+    }
     if model == Model::Rigid {
         // The dispersions of flex, sensors and actuators mean nothing to the rigid model
         // (and a rigid sweep refuses them): the rigid benchmark disperses the rest.
@@ -99,28 +110,36 @@ fn fresh_run_on(
 /// One measured sweep: cases/s, CPU use, the Parquet share of wall time.
 fn measure(
     model: Model,
+    domain: TimeDomain,
     args: &BenchArgs,
     gpu: Option<&std::sync::Arc<disperse_kernels::GpuBackend>>,
 ) -> Result<serde_json::Value> {
     let df = !args.no_df;
-    let sweep = sweep_of(model, args.cases, df)?;
+    let sweep = sweep_of(model, args.cases, df, domain)?;
     // Baseline: the nominal case analysed single-threaded, as the sweep analyses each case.
     let nominal = sweep.plan.base_vehicle().clone();
     let design = disperse_engine::control::design(&nominal)?;
     let opts = sweep.analysis_options(&nominal);
     let tables = if df {
-        Some(disperse_sweeps::runner::describing_tables(&nominal).map_err(anyhow::Error::msg)?)
+        Some(
+            sweep
+                .describing_tables(&nominal)
+                .map_err(anyhow::Error::msg)?,
+        )
     } else {
         None
     };
     let reps = if model == Model::Rigid { 50 } else { 10 };
     let t0 = Instant::now();
     for _ in 0..reps {
-        disperse_engine::analysis::analyze_case_with_df(&nominal, &design, &opts, tables.as_ref())?;
+        sweep
+            .analyse(&nominal, &design, &opts, tables.as_ref())
+            .map_err(anyhow::Error::msg)?;
     }
     let single_s = t0.elapsed().as_secs_f64() / reps as f64;
 
-    let opts = fresh_run_on(model.name(), args.threads, gpu.cloned());
+    let tag = format!("{}-{}", model.name(), domain.name());
+    let opts = fresh_run_on(&tag, args.threads, gpu.cloned());
     if let Some(g) = gpu {
         g.take_timings();
     }
@@ -158,6 +177,7 @@ fn measure(
         "backend": if gpu.is_some() { "gpu" } else { "cpu" },
         "gpu": gpu_split,
         "model": model.name(),
+        "domain": domain.name(),
         "describing_function": df,
         "cases": report.computed,
         "failed": report.manifest.cases_failed,
@@ -174,7 +194,7 @@ fn measure(
 }
 
 fn rss_child(args: &BenchArgs) -> Result<()> {
-    let sweep = sweep_of(Model::Rigid, args.cases, false)?;
+    let sweep = sweep_of(Model::Rigid, args.cases, false, TimeDomain::S)?;
     let opts = fresh_run(&format!("rss-{}", args.cases), args.threads);
     let t0 = Instant::now();
     run(&sweep, &opts, &AtomicBool::new(false), &Silent)?;
@@ -199,12 +219,37 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     let gpu = crate::gpu_backend(args.backend)?;
     let mut rows = Vec::new();
     for &m in models {
-        let mut runs = vec![measure(m, args, None)?];
+        let mut runs = vec![measure(m, TimeDomain::S, args, None)?];
         if !args.json {
             print_cpu(&runs[0]);
         }
+        if args.domain == crate::zdomain::Domain::Z {
+            let mut r = measure(m, TimeDomain::Z, args, None)?;
+            // Cost per case of the sampled analysis against the continuous one, both from
+            // whole sweeps of this run (and from the single-threaded baselines).
+            let cost = runs[0]["cases_per_s"].as_f64().unwrap_or(f64::NAN)
+                / r["cases_per_s"].as_f64().unwrap_or(f64::NAN);
+            let single = r["baseline_single_thread_ms_per_case"]
+                .as_f64()
+                .unwrap_or(f64::NAN)
+                / runs[0]["baseline_single_thread_ms_per_case"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN);
+            r["cost_vs_s"] = json!(cost);
+            r["single_thread_cost_vs_s"] = json!(single);
+            if !args.json {
+                print_cpu(&r);
+                println!(
+                    "{:<5} z: a sampled-data case costs {:.2}× a continuous one (sweeps), {:.2}× single-threaded",
+                    m.name(),
+                    cost,
+                    single
+                );
+            }
+            runs.push(r);
+        }
         if let Some(g) = &gpu {
-            let r = measure(m, args, Some(g))?;
+            let r = measure(m, TimeDomain::S, args, Some(g))?;
             let ratio = r["cases_per_s"].as_f64().unwrap_or(0.0)
                 / runs[0]["cases_per_s"].as_f64().unwrap_or(f64::NAN);
             if !args.json {
@@ -266,8 +311,9 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
 /// One line for a CPU-path measurement.
 fn print_cpu(r: &serde_json::Value) {
     println!(
-        "{:<5} {:>6} cases  {:>8.1} cases/s on {} threads ({:.0} % CPU)  baseline {:.2} ms/case single-threaded → ideal {:.1} cases/s, efficiency {:.0} %  Parquet {:.1} % of wall, {:.0} bytes/case",
+        "{:<5} {} {:>6} cases  {:>8.1} cases/s on {} threads ({:.0} % CPU)  baseline {:.2} ms/case single-threaded → ideal {:.1} cases/s, efficiency {:.0} %  Parquet {:.1} % of wall, {:.0} bytes/case",
         r["model"].as_str().unwrap(),
+        r["domain"].as_str().unwrap(),
         r["cases"],
         r["cases_per_s"].as_f64().unwrap(),
         r["threads"],

@@ -335,10 +335,11 @@ fn vehicle_check(spec: &str, as_json: bool) -> Result<()> {
 }
 
 fn export(args: &ExportArgs) -> Result<()> {
-    if let Some(z) = args.z.sampled()? {
-        return zdomain::export(args, &z);
-    }
+    args.z.check()?;
     let v = load_vehicle(&args.vehicle)?;
+    if let Some(z) = args.z.sampled(&v)? {
+        return zdomain::export(args, &v, &z);
+    }
     let delays = match args.delays {
         Delays::Pade => DelayModel::Pade,
         Delays::Exact => DelayModel::Exact,
@@ -447,10 +448,11 @@ fn fmt_opt(x: Option<f64>, prec: usize) -> String {
 
 fn analyze(args: &AnalyzeArgs) -> Result<()> {
     use disperse_engine::analysis::AnalysisOptions;
-    if let Some(z) = args.z.sampled()? {
-        return zdomain::analyze(args, &z);
-    }
+    args.z.check()?;
     let v = load_vehicle(&args.vehicle)?;
+    if let Some(z) = args.z.sampled(&v)? {
+        return zdomain::analyze(args, &v, &z);
+    }
     let design = disperse_engine::control::design(&v)
         .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
     let mut opts = AnalysisOptions {
@@ -500,25 +502,7 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
     if let Some(dir) = &args.plots {
         write_plots(dir, &a, df.as_ref())?;
     }
-    let cycle_rows: Vec<serde_json::Value> = a
-        .limit_cycles
-        .iter()
-        .map(|r| {
-            let c = r.result.cycles.iter().find(|c| c.stable_cycle).or(r.result.cycles.first());
-            json!({
-                "config": r.config.name(), "loop": r.lp.name(), "predicted": r.result.predicted,
-                "amplitude": opt(c.map(|c| c.amplitude)),
-                "amplitude_jets": opt(c.map(|c| c.amplitude * r.jet_levels_per_demand)),
-                "freq_rad_s": opt(c.map(|c| c.freq_rad_s)),
-                "stable_cycle": c.map(|c| c.stable_cycle),
-                "df_gain_margin_db": opt(r.result.df_gain_margin_db),
-                "df_phase_margin_deg": opt(r.result.df_phase_margin_deg),
-                "cycles": r.result.cycles.iter().map(|c| json!({
-                    "amplitude": c.amplitude, "freq_rad_s": c.freq_rad_s, "stable_cycle": c.stable_cycle,
-                })).collect::<Vec<_>>(),
-            })
-        })
-        .collect();
+    let cycle_rows = limit_cycle_rows(&a.limit_cycles);
     if args.json {
         let out = json!({
             "vehicle": v.name,
@@ -611,46 +595,73 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
             xs.join(" ")
         );
     }
-    if !a.limit_cycles.is_empty() {
-        println!("\ndescribing-function limit cycles of the RCS loops (jet logic + PWM; '-' = none, inf = no gain or rotation creates one)");
+    print_limit_cycles(&cycle_rows);
+    Ok(())
+}
+
+/// The limit-cycle rows of `analyze --json` (and of the table it prints).
+fn limit_cycle_rows(rows: &[disperse_engine::analysis::LimitCycleRow]) -> Vec<serde_json::Value> {
+    rows.iter()
+        .map(|r| {
+            let c = r.result.cycles.iter().find(|c| c.stable_cycle).or(r.result.cycles.first());
+            json!({
+                "config": r.config.name(), "loop": r.lp.name(), "predicted": r.result.predicted,
+                "amplitude": opt(c.map(|c| c.amplitude)),
+                "amplitude_jets": opt(c.map(|c| c.amplitude * r.jet_levels_per_demand)),
+                "freq_rad_s": opt(c.map(|c| c.freq_rad_s)),
+                "stable_cycle": c.map(|c| c.stable_cycle),
+                "df_gain_margin_db": opt(r.result.df_gain_margin_db),
+                "df_phase_margin_deg": opt(r.result.df_phase_margin_deg),
+                "cycles": r.result.cycles.iter().map(|c| json!({
+                    "amplitude": c.amplitude, "freq_rad_s": c.freq_rad_s, "stable_cycle": c.stable_cycle,
+                })).collect::<Vec<_>>(),
+            })
+        })
+        .collect()
+}
+
+/// The limit-cycle table of `analyze`.
+fn print_limit_cycles(cycle_rows: &[serde_json::Value]) {
+    if cycle_rows.is_empty() {
+        return;
+    }
+    println!("\ndescribing-function limit cycles of the RCS loops (jet logic + PWM; '-' = none, inf = no gain or rotation creates one)");
+    println!(
+        "  {:<10} {:<11} {:>9} {:>11} {:>10} {:>10} {:>7} {:>10} {:>11}",
+        "config",
+        "loop",
+        "predicted",
+        "amplitude",
+        "amp_jets",
+        "freq",
+        "stable",
+        "df_gm_db",
+        "df_pm_deg"
+    );
+    for r in cycle_rows {
+        let f = |k: &str, p: usize| fmt_opt(r[k].as_f64(), p);
+        let inf = |k: &str, p: usize| {
+            if r[k].is_null() && !r["predicted"].as_bool().unwrap_or(false) {
+                "inf".to_string()
+            } else {
+                f(k, p)
+            }
+        };
         println!(
             "  {:<10} {:<11} {:>9} {:>11} {:>10} {:>10} {:>7} {:>10} {:>11}",
-            "config",
-            "loop",
-            "predicted",
-            "amplitude",
-            "amp_jets",
-            "freq",
-            "stable",
-            "df_gm_db",
-            "df_pm_deg"
+            r["config"].as_str().unwrap(),
+            r["loop"].as_str().unwrap(),
+            r["predicted"],
+            f("amplitude", 5),
+            f("amplitude_jets", 2),
+            f("freq_rad_s", 4),
+            r["stable_cycle"]
+                .as_bool()
+                .map_or("-".into(), |b| b.to_string()),
+            inf("df_gain_margin_db", 2),
+            inf("df_phase_margin_deg", 1)
         );
-        for r in &cycle_rows {
-            let f = |k: &str, p: usize| fmt_opt(r[k].as_f64(), p);
-            let inf = |k: &str, p: usize| {
-                if r[k].is_null() && !r["predicted"].as_bool().unwrap_or(false) {
-                    "inf".to_string()
-                } else {
-                    f(k, p)
-                }
-            };
-            println!(
-                "  {:<10} {:<11} {:>9} {:>11} {:>10} {:>10} {:>7} {:>10} {:>11}",
-                r["config"].as_str().unwrap(),
-                r["loop"].as_str().unwrap(),
-                r["predicted"],
-                f("amplitude", 5),
-                f("amplitude_jets", 2),
-                f("freq_rad_s", 4),
-                r["stable_cycle"]
-                    .as_bool()
-                    .map_or("-".into(), |b| b.to_string()),
-                inf("df_gain_margin_db", 2),
-                inf("df_phase_margin_deg", 1)
-            );
-        }
     }
-    Ok(())
 }
 
 /// Bode, Nichols and Nyquist SVGs per loop and configuration, with the margins marked and,

@@ -7,12 +7,12 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use disperse_engine::analysis::{analyze_case_with_df, CaseAnalysis};
+use disperse_engine::analysis::CaseAnalysis;
 use disperse_engine::control::{design, Design};
 use disperse_reports::dataset::Dataset;
 use disperse_reports::plots::Marker;
 use disperse_reports::report::{self, Aggregate, Curve, NicholsChart, Recomputed};
-use disperse_sweeps::runner::{describing_tables, Sweep};
+use disperse_sweeps::runner::Sweep;
 
 #[derive(clap::Args)]
 pub struct ReportArgs {
@@ -102,7 +102,7 @@ fn analyse(sweep: &Sweep, design: &Design, k: Option<u64>) -> Result<CaseAnalysi
     };
     let mut opts = sweep.analysis_options(&v);
     opts.keep_responses = true;
-    analyze_case_with_df(&v, design, &opts, None).map_err(|e| e.to_string())
+    sweep.analyse(&v, design, &opts, None)
 }
 
 type Response<'a> = (
@@ -217,7 +217,7 @@ fn recompute(ds: &Dataset, agg: &Aggregate, threads: usize) -> Recomputed {
     let Some(nom) = nominal_a else {
         return rec;
     };
-    let df = match describing_tables(nominal) {
+    let df = match sweep.describing_tables(nominal) {
         Ok(t) => Some(t),
         Err(e) => {
             rec.warnings.push(format!(
@@ -232,7 +232,15 @@ fn recompute(ds: &Dataset, agg: &Aggregate, threads: usize) -> Recomputed {
         .map(|e| {
             (
                 e.config,
-                e.eigenvalues.iter().map(|z| (z.re, z.im)).collect(),
+                // Drawn on the s-plane map: a z-domain eigenvalue as its s = ln z / T.
+                e.eigenvalues
+                    .iter()
+                    .map(|z| match nom.sample_period_s {
+                        Some(t) => disperse_engine::zdomain::s_equivalent(*z, t),
+                        None => *z,
+                    })
+                    .map(|s| (s.re, s.im))
+                    .collect(),
             )
         })
         .collect();

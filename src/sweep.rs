@@ -161,13 +161,31 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
         RunError::Input(e) => anyhow::Error::new(BadInput(e)),
         other => anyhow::Error::new(other),
     })?;
+    let gpu =
+        if sweep.spec.analysis.domain == disperse_sweeps::spec::TimeDomain::Z {
+            // The GPU kernels evaluate continuous responses; the sampled loop is CPU work.
+            match args.backend {
+                disperse_kernels::BackendChoice::Gpu => return Err(crate::flag_error(
+                    "--backend",
+                    "gpu: the z-domain analysis ([analysis] domain = \"z\") runs on the CPU only"
+                        .into(),
+                )),
+                disperse_kernels::BackendChoice::Auto => {
+                    eprintln!("disperse: backend: cpu (the z-domain analysis runs on the CPU)")
+                }
+                disperse_kernels::BackendChoice::Cpu => {}
+            }
+            None
+        } else {
+            crate::gpu_backend(args.backend)?
+        };
     let opts = RunOptions {
         out: args.out.clone(),
         shard: args.shard,
         resume: args.resume,
         batch_size: args.batch_size,
         threads: args.threads,
-        gpu: crate::gpu_backend(args.backend)?,
+        gpu,
     };
     let progress = Report::new();
     let report = run(&sweep, &opts, &STOP, &progress)?;

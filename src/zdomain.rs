@@ -6,10 +6,14 @@ use clap::ValueEnum;
 use disperse_engine::analysis::AnalysisOptions;
 use disperse_engine::margins::CrossoverKind;
 use disperse_engine::plant::PlantOptions;
-use disperse_engine::zdomain::{analyze_case_z, s_equivalent, DiscreteCaseModel, SampledOptions};
+use disperse_engine::zdomain::{
+    analyze_case_z_with_df, s_equivalent, DiscreteCaseModel, SampledOptions,
+};
 use serde_json::json;
 
-use crate::{flag_error, fmt_opt, load_vehicle, opt, AnalyzeArgs, ExportArgs, Format, What};
+use disperse_engine::vehicle::Vehicle;
+
+use crate::{flag_error, fmt_opt, opt, AnalyzeArgs, ExportArgs, Format, What};
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Domain {
@@ -35,27 +39,62 @@ pub struct DomainArgs {
     /// With --domain z: extra z^-1 on the alpha, beta, phi, theta estimates, 0 to 50 [default: 1].
     #[arg(long)]
     pub estimate_delay_samples: Option<usize>,
+    /// With --domain z: the jet modulators' timing for the limit-cycle check — `sampling`
+    /// (period T, each pulse starting when its sample's demand arrives) or `own` (the
+    /// vehicle's PWM period, free-running) [default: sampling].
+    #[arg(long, value_enum)]
+    pub modulators: Option<Modulators>,
+}
+
+/// How the RCS jet modulators are timed against the control sampling.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+pub enum Modulators {
+    /// Period T, tied to the samples: N(a) of the period-averaged jet logic.
+    Sampling,
+    /// The vehicle's own PWM period: N(a, ω) of the modulators.
+    Own,
+}
+
+impl Modulators {
+    pub fn name(self) -> &'static str {
+        match self {
+            Modulators::Sampling => "sampling",
+            Modulators::Own => "own",
+        }
+    }
+}
+
+/// The describing-function tables of the RCS axes for a z-domain analysis.
+pub fn z_describing(
+    v: &disperse_engine::vehicle::Vehicle,
+    z: &SampledOptions,
+    modulators: Modulators,
+) -> Result<disperse_engine::limitcycle::RcsDescribing> {
+    use disperse_engine::limitcycle::{rcs_describing, rcs_describing_sampled};
+    let mix = disperse_engine::plant::mixing(v).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let grid = Default::default();
+    let d = match modulators {
+        Modulators::Sampling => rcs_describing_sampled(
+            &mix,
+            &v.rcs,
+            z.sample_period_s,
+            0.95 * z.nyquist_rad_s(),
+            &grid,
+        ),
+        Modulators::Own => rcs_describing(&mix, &v.rcs, &grid),
+    };
+    d.map_err(|e| anyhow::anyhow!("describing functions: {e}"))
 }
 
 impl DomainArgs {
-    /// The sampled options for --domain z; an error if z options are given with --domain s.
-    pub fn sampled(&self) -> Result<Option<SampledOptions>> {
+    /// The sampled options of `v` for --domain z (the vehicle's `[sampling]`, then the flags);
+    /// `None` for --domain s, where a z option is an error.
+    pub fn sampled(&self, v: &Vehicle) -> Result<Option<SampledOptions>> {
+        self.check()?;
         if self.domain == Domain::S {
-            for (set, flag) in [
-                (self.sample_period_s.is_some(), "--sample-period-s"),
-                (self.input_delay_s.is_some(), "--input-delay-s"),
-                (
-                    self.estimate_delay_samples.is_some(),
-                    "--estimate-delay-samples",
-                ),
-            ] {
-                if set {
-                    return Err(flag_error(flag, "applies to --domain z only".into()));
-                }
-            }
             return Ok(None);
         }
-        let d = SampledOptions::default();
+        let d = SampledOptions::from_vehicle(v);
         let o = SampledOptions {
             sample_period_s: self.sample_period_s.unwrap_or(d.sample_period_s),
             input_delay_s: self.input_delay_s.unwrap_or(d.input_delay_s),
@@ -73,6 +112,26 @@ impl DomainArgs {
         }
         Ok(Some(o))
     }
+
+    /// A z option given with --domain s is an error.
+    pub fn check(&self) -> Result<()> {
+        if self.domain == Domain::S {
+            for (set, flag) in [
+                (self.sample_period_s.is_some(), "--sample-period-s"),
+                (self.input_delay_s.is_some(), "--input-delay-s"),
+                (
+                    self.estimate_delay_samples.is_some(),
+                    "--estimate-delay-samples",
+                ),
+                (self.modulators.is_some(), "--modulators"),
+            ] {
+                if set {
+                    return Err(flag_error(flag, "applies to --domain z only".into()));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 fn crossovers_json(m: &disperse_engine::margins::LoopMargins) -> serde_json::Value {
@@ -89,15 +148,14 @@ fn crossovers_json(m: &disperse_engine::margins::LoopMargins) -> serde_json::Val
 }
 
 /// `analyze --domain z`.
-pub fn analyze(args: &AnalyzeArgs, z: &SampledOptions) -> Result<()> {
+pub fn analyze(args: &AnalyzeArgs, v: &Vehicle, z: &SampledOptions) -> Result<()> {
     if args.plots.is_some() {
         bail!("--plots is available with --domain s only");
     }
     if matches!(args.delays, crate::Delays::Pade) {
         bail!("--delays pade applies to --domain s: the z-domain model carries its delays exactly as samples");
     }
-    let v = load_vehicle(&args.vehicle)?;
-    let design = disperse_engine::control::design(&v)
+    let design = disperse_engine::control::design(v)
         .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
     let mut opts = AnalysisOptions {
         per_decade: args.per_decade,
@@ -110,11 +168,15 @@ pub fn analyze(args: &AnalyzeArgs, z: &SampledOptions) -> Result<()> {
         ));
         opts.flex_filters = false;
     }
-    if !args.no_df {
-        eprintln!("disperse: note: the describing-function limit-cycle check is not available in the z-domain (run --domain s for it)");
-    }
-    let a = analyze_case_z(&v, &design, &opts, z)
+    let modulators = args.z.modulators.unwrap_or(Modulators::Sampling);
+    let df = if args.no_df {
+        None
+    } else {
+        Some(z_describing(v, z, modulators).map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?)
+    };
+    let a = analyze_case_z_with_df(v, &design, &opts, z, df.as_ref())
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    let cycle_rows = crate::limit_cycle_rows(&a.limit_cycles);
     let t = z.sample_period_s;
     if args.json {
         let out = json!({
@@ -145,7 +207,8 @@ pub fn analyze(args: &AnalyzeArgs, z: &SampledOptions) -> Result<()> {
                 "flex_gm_db": opt(m.flex_gm_db), "flex_peak_freq_rad_s": opt(m.flex_peak_freq_rad_s),
                 "crossovers": crossovers_json(m),
             })}).collect::<Vec<_>>(),
-            "limit_cycles": [],
+            "modulators": df.as_ref().map(|_| modulators.name()),
+            "limit_cycles": cycle_rows,
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
@@ -208,6 +271,17 @@ pub fn analyze(args: &AnalyzeArgs, z: &SampledOptions) -> Result<()> {
             fmt_opt(m.flex_gm_db, 2),
         );
     }
+    if df.is_some() {
+        println!(
+            "\n(limit cycles on L(e^jwT) below 0.95 x Nyquist; jet modulators {})",
+            match modulators {
+                Modulators::Sampling =>
+                    "tied to the sampling: N(a) of the period-averaged jet logic",
+                Modulators::Own => "at their own PWM period: N(a, w)",
+            }
+        );
+    }
+    crate::print_limit_cycles(&cycle_rows);
     Ok(())
 }
 
@@ -217,13 +291,19 @@ fn mat(m: &faer::Mat<f64>) -> serde_json::Value {
 
 /// `export --domain z`: the sampled plant (seven demands → the controller's eight inputs) or
 /// one broken loop, with `dt_s`, and the continuous parts it was made from.
-pub fn export(args: &ExportArgs, z: &SampledOptions) -> Result<()> {
+pub fn export(args: &ExportArgs, v: &Vehicle, z: &SampledOptions) -> Result<()> {
     use disperse_engine::control::{Config, LoopId};
     if matches!(args.delays, crate::Delays::Exact) {
         bail!("--delays exact applies to --domain s: the z-domain model carries its delays as samples");
     }
-    let v = load_vehicle(&args.vehicle)?;
-    let design = disperse_engine::control::design(&v)
+    if args.z.modulators.is_some() {
+        return Err(flag_error(
+            "--modulators",
+            "applies to the limit-cycle check (analyze, simulate), not to export".into(),
+        ));
+    }
+
+    let design = disperse_engine::control::design(v)
         .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
     let rigid = args.rigid || matches!(args.what, What::Rigid);
     let mut opts = AnalysisOptions::default();
@@ -234,7 +314,7 @@ pub fn export(args: &ExportArgs, z: &SampledOptions) -> Result<()> {
         ));
         opts.flex_filters = false;
     }
-    let model = DiscreteCaseModel::new(&v, &design, &opts, z)
+    let model = DiscreteCaseModel::new(v, &design, &opts, z)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
     let pc = &model.plant_continuous;
     let kc = &model.controller_continuous;

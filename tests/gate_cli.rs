@@ -581,7 +581,7 @@ fn an_unknown_schema_version_is_unusable_input() {
     let m_path = out.join("manifest.json");
     let text = fs::read_to_string(&m_path)
         .unwrap()
-        .replace("\"schema_version\": 1", "\"schema_version\": 99");
+        .replace("\"schema_version\": 2", "\"schema_version\": 99");
     fs::write(&m_path, text).unwrap();
     assert_unusable(&out, "schema version 1, found 99");
 }

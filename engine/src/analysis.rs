@@ -197,6 +197,11 @@ pub struct CaseAnalysis {
     pub limit_cycles: Vec<LimitCycleRow>,
     /// Number of distinct frequencies at which L(jω) was evaluated.
     pub frequency_points: usize,
+    /// `None` for the continuous analysis; the sampling period T of a z-domain analysis
+    /// ([`crate::zdomain::ZCaseAnalysis::into_case_analysis`]), whose eigenvalues are then z
+    /// (with `max_real`, `min_zeta` of the equivalent s = ln z / T) and whose frequencies are
+    /// the ω of z = e^{jωT}.
+    pub sample_period_s: Option<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -697,5 +702,6 @@ fn finish_case(
         states: model.plant_pade.ss.nx() + model.controller.nx(),
         frequency_points,
         limit_cycles,
+        sample_period_s: None,
     })
 }

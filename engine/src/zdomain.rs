@@ -49,6 +49,13 @@
 //! frequency π/T by [`loop_margins`], where L is real: a negative L(−1) is a phase crossover
 //! at π/T. The delay margin is PM/ω_c in seconds and PM/(ω_c T) in samples (exact for a
 //! whole number of extra z⁻¹, which multiplies L by e^{−jωkT}).
+//!
+//! The describing-function check of the RCS loops ([`analyze_case_z_with_df`]) searches
+//! L(e^{jωT})·N(a, ω) = −1 below 0.95·π/T. With the jet modulators tied to the sampling
+//! (their period is T, each pulse starts at a sample) N is the static DF of the
+//! period-averaged jet logic ([`crate::limitcycle::rcs_describing_sampled`]): over a sample
+//! the jets deliver the held average that the zero-order hold assumes. With modulators at
+//! their own period, N(a, ω) is the continuous analysis's table.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -60,13 +67,14 @@ use faer::prelude::*;
 use faer::{c64, Mat, MatRef};
 
 use crate::analysis::{
-    merge_resonances, neutral_states, schur_loop, AnalysisOptions, FreqHasher, LoopMatrix,
-    LoopResult,
+    merge_resonances, neutral_states, schur_loop, AnalysisOptions, FreqHasher, LimitCycleRow,
+    LoopMatrix, LoopResult,
 };
 use crate::control::{
     controller_ss, interconnect_parts, Config, Design, LoopId, ALL_LOOPS, CONFIGS,
 };
 use crate::fastresp::{BlockResponse, ResponseScratch};
+use crate::limitcycle::RcsDescribing;
 use crate::margins::{
     analysis_grid, loop_margins, Crossover, CrossoverKind, LoopMargins, MarginOptions,
 };
@@ -119,9 +127,20 @@ pub enum ZError {
     NyquistPole(&'static str),
     #[error("closed-loop eigenvalues of {0} (z-domain) did not converge")]
     Eigen(&'static str),
+    #[error("describing-function check: {0}")]
+    Describing(#[from] crate::describing::DescribingError),
 }
 
 impl SampledOptions {
+    /// The vehicle file's `[sampling]` (the source's values when it has none).
+    pub fn from_vehicle(v: &Vehicle) -> SampledOptions {
+        SampledOptions {
+            sample_period_s: v.sampling.period_s,
+            input_delay_s: v.sampling.computational_delay_s,
+            estimate_delay_samples: v.sampling.estimate_delay_samples,
+        }
+    }
+
     /// Checks the ranges documented on the fields.
     pub fn validate(&self) -> Result<(), ZError> {
         let t = self.sample_period_s;
@@ -841,9 +860,38 @@ pub struct ZCaseAnalysis {
     /// States of the discrete closed loop.
     pub states: usize,
     pub frequency_points: usize,
+    /// Describing-function check of each RCS loop in `rcs_only` and `blended` on
+    /// L(e^{jωT}) (empty without describing-function tables).
+    pub limit_cycles: Vec<LimitCycleRow>,
 }
 
 impl ZCaseAnalysis {
+    /// The same results in the form of the continuous analysis (as a sweep stores them):
+    /// eigenvalues z, `max_real` = ln(spectral radius)/T, damping of the equivalent s.
+    pub fn into_case_analysis(self) -> crate::analysis::CaseAnalysis {
+        crate::analysis::CaseAnalysis {
+            eigen: self
+                .eigen
+                .into_iter()
+                .map(|e| crate::analysis::EigenSummary {
+                    config: e.config,
+                    stable: e.stable,
+                    max_real: e.max_real_equiv,
+                    min_zeta: e.min_zeta,
+                    min_zeta_wn_rad_s: e.min_zeta_wn_rad_s,
+                    eigenvalues: e.eigenvalues,
+                    neutral_states: e.neutral_states,
+                    neutral_eigenvalues: e.neutral_eigenvalues,
+                })
+                .collect(),
+            loops: self.loops,
+            states: self.states,
+            limit_cycles: self.limit_cycles,
+            frequency_points: self.frequency_points,
+            sample_period_s: Some(self.opts.sample_period_s),
+        }
+    }
+
     /// The delay margin in samples, dm_s / T.
     pub fn delay_margin_samples(&self, m: &LoopMargins) -> Option<f64> {
         m.dm_s.map(|d| d / self.opts.sample_period_s)
@@ -879,6 +927,20 @@ pub fn analyze_case_z(
     design: &Design,
     opts: &AnalysisOptions,
     zopts: &SampledOptions,
+) -> Result<ZCaseAnalysis, ZError> {
+    analyze_case_z_with_df(v, design, opts, zopts, None)
+}
+
+/// The full z-domain analysis of one case; with `df`, also the limit-cycle check of the RCS
+/// loops on L(e^{jωT}) (tables from [`crate::limitcycle::rcs_describing_sampled`] for
+/// modulators tied to the sampling, or [`crate::limitcycle::rcs_describing`] for modulators
+/// at their own period). The search stays below 0.95 of the Nyquist frequency.
+pub fn analyze_case_z_with_df(
+    v: &Vehicle,
+    design: &Design,
+    opts: &AnalysisOptions,
+    zopts: &SampledOptions,
+    df: Option<&RcsDescribing>,
 ) -> Result<ZCaseAnalysis, ZError> {
     let model = DiscreteCaseModel::new(v, design, opts, zopts)?;
     let t = zopts.sample_period_s;
@@ -974,12 +1036,51 @@ pub fn analyze_case_z(
             });
         }
     }
+    let mut limit_cycles = Vec::new();
+    if let Some(df) = df {
+        let df = df.below(0.95 * w_nyq);
+        let mut scans: [Option<Option<Vec<c64>>>; 4] = [None, None, None, None];
+        for cfg in [Config::RcsOnly, Config::Blended] {
+            let closed = cfg.loops();
+            for &lp in closed.iter().filter(|l| l.is_rcs()) {
+                let others: Vec<usize> = closed
+                    .iter()
+                    .map(|c| c.index())
+                    .filter(|&c| c != lp.index())
+                    .collect();
+                let mut f = |w: f64| {
+                    let k = match index.get(&w.to_bits()) {
+                        Some(&k) => k,
+                        None => {
+                            values.push(model.loop_matrix(w));
+                            index.insert(w.to_bits(), values.len() - 1);
+                            values.len() - 1
+                        }
+                    };
+                    schur_loop(&values[k], lp.index(), &others)
+                };
+                let axis = lp.index();
+                if scans[axis].is_none() {
+                    scans[axis] = Some(crate::limitcycle::scan_values(&df, axis)?);
+                }
+                let scan = scans[axis].as_ref().and_then(|s| s.as_deref());
+                let result = crate::limitcycle::check_loop_with_scan(&df, axis, scan, &mut f)?;
+                limit_cycles.push(LimitCycleRow {
+                    config: cfg,
+                    lp,
+                    result,
+                    jet_levels_per_demand: df.jet_levels_per_demand[axis],
+                });
+            }
+        }
+    }
     Ok(ZCaseAnalysis {
         opts: zopts.clone(),
         eigen,
         loops,
         states: model.plant.ss.nx() + model.controller.ss.nx(),
         frequency_points: values.len(),
+        limit_cycles,
     })
 }
 

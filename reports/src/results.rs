@@ -33,7 +33,7 @@ use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use sha2::{Digest, Sha256};
 
 /// Version of the table layout below.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// The tables of a results dataset, in the order their parts are written.
 pub const TABLES: [&str; 5] = [
@@ -83,6 +83,7 @@ pub fn schema(table: &str, params: &[String]) -> SchemaRef {
     use DataType::{Boolean, Float64, UInt32, UInt64, Utf8};
     let key = |fields: &mut Vec<Field>| {
         fields.push(field("case_id", UInt64, false));
+        fields.push(field("domain", Utf8, false));
         fields.push(field("config", Utf8, false));
         fields.push(field("loop", Utf8, false));
     };
@@ -90,6 +91,7 @@ pub fn schema(table: &str, params: &[String]) -> SchemaRef {
     match table {
         "cases" => {
             f.push(field("case_id", UInt64, false));
+            f.push(field("domain", Utf8, false));
             for p in params {
                 f.push(field(p, Float64, false));
             }
@@ -97,6 +99,7 @@ pub fn schema(table: &str, params: &[String]) -> SchemaRef {
             f.push(field("error", Utf8, true));
             f.push(field("states", UInt32, true));
             f.push(field("frequency_points", UInt32, true));
+            f.push(field("sample_period_s", Float64, true));
             for c in CONFIGS {
                 let c = c.name();
                 f.push(field(&format!("{c}_stable"), Boolean, true));
@@ -143,21 +146,29 @@ pub fn schema(table: &str, params: &[String]) -> SchemaRef {
         }
         "eigenvalues" => {
             f.push(field("case_id", UInt64, false));
+            f.push(field("domain", Utf8, false));
             f.push(field("config", Utf8, false));
             f.push(field("re", Float64, false));
             f.push(field("im", Float64, false));
             f.push(field("wn_rad_s", Float64, false));
             f.push(field("zeta", Float64, false));
             f.push(field("neutral", Boolean, false));
+            f.push(field("z_re", Float64, true));
+            f.push(field("z_im", Float64, true));
         }
         other => panic!("unknown results table `{other}`"),
     }
     Arc::new(Schema::new(f))
 }
 
-/// Rows of the five tables for a batch of cases.
-pub fn record_batches(params: &[String], records: &[CaseRecord]) -> Vec<(String, RecordBatch)> {
+/// Rows of the five tables for a batch of cases analysed in `domain` (`"s"` or `"z"`).
+pub fn record_batches(
+    params: &[String],
+    domain: &str,
+    records: &[CaseRecord],
+) -> Vec<(String, RecordBatch)> {
     let mut out = Vec::with_capacity(TABLES.len());
+    let domain_col = |n: usize| -> ArrayRef { Arc::new(StringArray::from(vec![domain; n])) };
     let batch = |table: &str, cols: Vec<ArrayRef>| {
         RecordBatch::try_new(schema(table, params), cols).expect("columns match the schema")
     };
@@ -169,6 +180,7 @@ pub fn record_batches(params: &[String], records: &[CaseRecord]) -> Vec<(String,
         cols.push(Arc::new(UInt64Array::from_iter_values(
             records.iter().map(|r| r.case_id),
         )));
+        cols.push(domain_col(n));
         for j in 0..params.len() {
             cols.push(Arc::new(Float64Array::from_iter_values(
                 records.iter().map(|r| r.values[j]),
@@ -201,6 +213,12 @@ pub fn record_batches(params: &[String], records: &[CaseRecord]) -> Vec<(String,
                 .map(|r| ok(r).map(|a| a.frequency_points as u32))
                 .collect::<Vec<_>>(),
         )));
+        cols.push(f64_col(
+            records
+                .iter()
+                .map(|r| ok(r).and_then(|a| a.sample_period_s))
+                .collect(),
+        ));
         for cfg in CONFIGS {
             let eig = |r: &CaseRecord| {
                 ok(r).and_then(|a| a.eigen.iter().find(|e| e.config == cfg).cloned())
@@ -271,8 +289,13 @@ pub fn record_batches(params: &[String], records: &[CaseRecord]) -> Vec<(String,
                 np.push(count(CrossoverKind::Phase));
             }
         }
-        let mut cols: Vec<ArrayRef> =
-            vec![Arc::new(UInt64Array::from(id)), str_col(cfg), str_col(lp)];
+        let n = id.len();
+        let mut cols: Vec<ArrayRef> = vec![
+            Arc::new(UInt64Array::from(id)),
+            domain_col(n),
+            str_col(cfg),
+            str_col(lp),
+        ];
         cols.extend(num.into_iter().map(f64_col));
         cols.push(Arc::new(UInt32Array::from(ng)));
         cols.push(Arc::new(UInt32Array::from(np)));
@@ -305,8 +328,10 @@ pub fn record_batches(params: &[String], records: &[CaseRecord]) -> Vec<(String,
                 }
             }
         }
+        let n = id.len();
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(id)),
+            domain_col(n),
             str_col(cfg),
             str_col(lp),
             str_col(kind),
@@ -351,8 +376,10 @@ pub fn record_batches(params: &[String], records: &[CaseRecord]) -> Vec<(String,
             }
         }
         let [amp, amp_j, w, dgm, dpm] = num;
+        let n = id.len();
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(id)),
+            domain_col(n),
             str_col(cfg),
             str_col(lp),
             Arc::new(BooleanArray::from(pred)),
@@ -372,30 +399,52 @@ pub fn record_batches(params: &[String], records: &[CaseRecord]) -> Vec<(String,
         let (mut id, mut cfg) = (Vec::new(), Vec::new());
         let (mut re, mut im, mut wn, mut zeta, mut neutral) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut zre, mut zim) = (Vec::new(), Vec::new());
         for (case_id, a) in analysed() {
             for e in &a.eigen {
                 let core = e.eigenvalues.iter().map(|z| (z, false));
                 let side = e.neutral_eigenvalues.iter().map(|z| (z, true));
                 for (z, is_neutral) in core.chain(side).filter(|(z, _)| z.im >= 0.0) {
-                    let (w, zt) = disperse_engine::modes::wn_zeta(*z);
+                    // In z the s-plane columns hold the equivalent s = ln z / T (z = 0, a pure
+                    // delay, is s = −∞: infinitely fast and fully damped).
+                    let (s, w, zt) = match a.sample_period_s {
+                        None => {
+                            let (w, zt) = disperse_engine::modes::wn_zeta(*z);
+                            (*z, w, zt)
+                        }
+                        Some(_) if z.norm() == 0.0 => {
+                            (faer::c64::new(f64::NEG_INFINITY, 0.0), f64::INFINITY, 1.0)
+                        }
+                        Some(t) => {
+                            let s = disperse_engine::zdomain::s_equivalent(*z, t);
+                            let (w, zt) = disperse_engine::modes::wn_zeta(s);
+                            (s, w, zt)
+                        }
+                    };
                     id.push(case_id);
                     cfg.push(Some(e.config.name()));
-                    re.push(z.re);
-                    im.push(z.im);
+                    re.push(s.re);
+                    im.push(s.im);
                     wn.push(w);
                     zeta.push(zt);
+                    zre.push(a.sample_period_s.map(|_| z.re));
+                    zim.push(a.sample_period_s.map(|_| z.im));
                     neutral.push(is_neutral);
                 }
             }
         }
+        let n = id.len();
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(id)),
+            domain_col(n),
             str_col(cfg),
             Arc::new(Float64Array::from(re)),
             Arc::new(Float64Array::from(im)),
             Arc::new(Float64Array::from(wn)),
             Arc::new(Float64Array::from(zeta)),
             Arc::new(BooleanArray::from(neutral)),
+            f64_col(zre),
+            f64_col(zim),
         ];
         out.push(("eigenvalues".to_owned(), batch("eigenvalues", cols)));
     }

@@ -53,7 +53,7 @@ fn runner(c: &mut Criterion) {
     g.throughput(Throughput::Elements(64));
     g.bench_function("parquet_parts_64_cases", |b| {
         b.iter(|| {
-            for (table, rb) in record_batches(&params, &records) {
+            for (table, rb) in record_batches(&params, "s", &records) {
                 write_parquet_atomic(&dir, &format!("{table}/part.parquet"), &rb).unwrap();
             }
         })

@@ -17,6 +17,7 @@
 //! | `surface[NAME].{ca,cy,cz,cl,cm,cn}_delta_per_deg`, `surface[NAME].chm_{alpha,beta,delta}_per_deg` | by surface name |
 //! | `actuator[NAME].<key>` | every numeric `[[actuator]]` key |
 //! | `thruster[NAME].jet_thrust_lb` | |
+//! | `sampling.{period_s, computational_delay_s, estimate_delay_samples}` | z domain only; the sample count must be a whole number |
 
 use std::f64::consts::PI;
 
@@ -132,7 +133,27 @@ static SCALARS: &[Field<Vehicle>] = fields![Vehicle;
     "sensors.accelerometer.bandwidth_hz" => sensors.accelerometer.bandwidth_hz, Same;
     "sensors.alpha_beta_delay_s" => sensors.alpha_beta_delay_s, Same;
     "sensors.attitude_delay_s" => sensors.attitude_delay_s, Same;
+    "sampling.period_s" => sampling.period_s, Same;
+    "sampling.computational_delay_s" => sampling.computational_delay_s, Same;
 ];
+
+/// A whole number of samples, stored as an integer.
+const ESTIMATE_SAMPLES: &str = "sampling.estimate_delay_samples";
+
+/// Why the sampled-data (z-domain) analysis does not use the value at `path`, if it does not:
+/// there the sensors' transport delays are replaced by the sampling's delays.
+pub fn z_domain_ignores(path: &str) -> Option<&'static str> {
+    (path.starts_with("sensors.") && path.ends_with("delay_s")).then_some(
+        "the z-domain model replaces the sensors' transport delays by the computational delay and the estimate z^-1 of [sampling]",
+    )
+}
+
+/// Why the continuous (s-domain) analysis does not use the value at `path`, if it does not.
+pub fn s_domain_ignores(path: &str) -> Option<&'static str> {
+    path.starts_with("sampling.").then_some(
+        "the flight computer's sampling enters only the z-domain analysis: set domain = \"z\"",
+    )
+}
 
 /// Why the rigid-body model (no flex, actuator or sensor dynamics; `PlantOptions::rigid`)
 /// does not use the value at `path`, if it does not: sweeping it would vary nothing.
@@ -242,6 +263,7 @@ enum Form {
     Scalar(usize),
     Inertia(usize),
     DampingScale,
+    EstimateSamples,
     Indexed {
         table: Table,
         index: String,
@@ -268,6 +290,7 @@ enum Target {
     Scalar(usize),
     Inertia(usize),
     DampingScale,
+    EstimateSamples,
     Mode(usize, usize),
     Surface(usize, usize),
     Actuator(usize, usize),
@@ -279,6 +302,7 @@ pub fn path_forms() -> Vec<String> {
     let mut out: Vec<String> = SCALARS.iter().map(|f| f.key.to_owned()).collect();
     out.extend(INERTIA.iter().map(|i| i.0.to_owned()));
     out.push(DAMPING_SCALE.to_owned());
+    out.push(ESTIMATE_SAMPLES.to_owned());
     for t in Table::ALL {
         for f in t.fields() {
             out.push(format!("{}[{}].{f}", t.prefix(), t.placeholder()));
@@ -293,6 +317,7 @@ pub fn paths(vehicle: &Vehicle) -> Vec<String> {
     let mut out: Vec<String> = SCALARS.iter().map(|f| f.key.to_owned()).collect();
     out.extend(INERTIA.iter().map(|i| i.0.to_owned()));
     out.push(DAMPING_SCALE.to_owned());
+    out.push(ESTIMATE_SAMPLES.to_owned());
     for t in Table::ALL {
         let names: Vec<String> = match t {
             Table::Mode => (1..=vehicle.flex.modes.len())
@@ -363,6 +388,9 @@ impl ParamPath {
         if path == DAMPING_SCALE {
             return Some(Form::DampingScale);
         }
+        if path == ESTIMATE_SAMPLES {
+            return Some(Form::EstimateSamples);
+        }
         let (prefix, index, field) = split_indexed(path)?;
         let table = Table::ALL.into_iter().find(|t| t.prefix() == prefix)?;
         let field = table.fields().iter().position(|f| *f == field)?;
@@ -419,6 +447,7 @@ impl ParamPath {
             Form::Scalar(i) => Target::Scalar(*i),
             Form::Inertia(i) => Target::Inertia(*i),
             Form::DampingScale => Target::DampingScale,
+            Form::EstimateSamples => Target::EstimateSamples,
             Form::Indexed {
                 table,
                 index,
@@ -503,6 +532,7 @@ impl Resolved {
                 sign * v.mass.inertia[r][c]
             }
             Target::DampingScale => 1.0,
+            Target::EstimateSamples => v.sampling.estimate_delay_samples as f64,
             Target::Mode(m, f) => {
                 let mode = &v.flex.modes[m];
                 [
@@ -545,6 +575,15 @@ impl Resolved {
                 for m in &mut v.flex.modes {
                     m.damping *= value;
                 }
+            }
+            Target::EstimateSamples => {
+                if !(value >= 0.0 && value.fract() == 0.0 && value <= 50.0) {
+                    return Err(err(
+                        &self.text,
+                        format!("expected a whole number of samples, 0 to 50, found {value}"),
+                    ));
+                }
+                v.sampling.estimate_delay_samples = value as usize;
             }
             Target::Mode(m, f) => {
                 let mode = &mut v.flex.modes[m];
@@ -613,7 +652,8 @@ impl Domain {
 /// angles and products of inertia take any sign).
 pub fn domain(path: &str) -> Option<Domain> {
     let key = path.rsplit('.').next().unwrap_or(path);
-    const POSITIVE: [&str; 17] = [
+    const POSITIVE: [&str; 18] = [
+        "period_s",
         "mach",
         "velocity_ft_s",
         "qbar_psf",
@@ -632,7 +672,9 @@ pub fn domain(path: &str) -> Option<Domain> {
         "bandwidth_hz",
         "dpf_time_constant_s",
     ];
-    const NON_NEGATIVE: [&str; 6] = [
+    const NON_NEGATIVE: [&str; 8] = [
+        "computational_delay_s",
+        "estimate_delay_samples",
         "delay_s",
         "alpha_beta_delay_s",
         "attitude_delay_s",

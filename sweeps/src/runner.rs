@@ -25,17 +25,19 @@ use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use disperse_engine::analysis::{
-    analyze_case_with_df, prepare_case, AnalysisOptions, PreparedCase,
+    analyze_case_with_df, prepare_case, AnalysisOptions, CaseAnalysis, PreparedCase,
 };
 use disperse_engine::control::{design, Design};
 use disperse_engine::input::{Doc, InputError};
-use disperse_engine::limitcycle::{rcs_describing, RcsDescribing};
+use disperse_engine::limitcycle::{rcs_describing, rcs_describing_sampled, RcsDescribing};
 use disperse_engine::plant::{mixing, DelayModel, PlantOptions};
 use disperse_engine::vehicle::{builtin_text, parse_vehicle_doc, Vehicle};
+use disperse_engine::zdomain::{analyze_case_z_with_df, SampledOptions};
 use disperse_reports::results::{self, CaseRecord};
 use rayon::prelude::*;
 
 use crate::manifest::{self, Manifest, Part};
+use crate::spec::{Modulators, TimeDomain};
 use crate::{Model, Plan, Shard, Spec};
 
 /// The built-in Shuttle dispersion sweep (`disperse sweep` without a spec).
@@ -134,6 +136,33 @@ impl Sweep {
         o
     }
 
+    /// The analysis of one case vehicle in the spec's domain (`tables` from
+    /// [`Sweep::describing_tables`] for the limit-cycle check).
+    pub fn analyse(
+        &self,
+        v: &Vehicle,
+        design: &Design,
+        opts: &AnalysisOptions,
+        tables: Option<&RcsDescribing>,
+    ) -> Result<CaseAnalysis, String> {
+        match self.spec.analysis.domain {
+            TimeDomain::S => {
+                analyze_case_with_df(v, design, opts, tables).map_err(|e| e.to_string())
+            }
+            TimeDomain::Z => {
+                let z = SampledOptions::from_vehicle(v);
+                analyze_case_z_with_df(v, design, opts, &z, tables)
+                    .map(|a| a.into_case_analysis())
+                    .map_err(|e| e.to_string())
+            }
+        }
+    }
+
+    /// The describing-function tables the spec's limit-cycle check uses for vehicle `v`.
+    pub fn describing_tables(&self, v: &Vehicle) -> Result<RcsDescribing, String> {
+        tables_of(v, DfKind::of(&self.spec.analysis))
+    }
+
     /// The analysis settings as recorded in the manifest.
     pub fn analysis_json(&self) -> serde_json::Value {
         let a = &self.spec.analysis;
@@ -144,6 +173,8 @@ impl Sweep {
             "w_max_rad_s": a.w_max_rad_s,
             "per_decade": a.per_decade,
             "describing_function": a.describing_function,
+            "domain": a.domain.name(),
+            "modulators": (a.domain == TimeDomain::Z).then_some(a.modulators.name()),
             "controller": "designed once at the nominal vehicle, held fixed",
         })
     }
@@ -217,6 +248,7 @@ fn now_unix() -> u64 {
 /// Describing-function tables per distinct jet logic. A case shares the nominal tables unless
 /// its parameters change the jet mixing (thruster data, mass properties) or the modulators.
 struct DfTables {
+    kind: DfKind,
     nominal_key: Vec<u64>,
     nominal: Arc<RcsDescribing>,
     other: Mutex<HashMap<Vec<u64>, Arc<RcsDescribing>>>,
@@ -225,7 +257,7 @@ struct DfTables {
 /// Distinct jet-logic settings kept; beyond that a case builds its own tables.
 const DF_CACHE_ENTRIES: usize = 64;
 
-fn jet_logic_key(v: &Vehicle) -> Result<Vec<u64>, String> {
+fn jet_logic_key(v: &Vehicle, kind: DfKind) -> Result<Vec<u64>, String> {
     let mix = mixing(v).map_err(|e| e.to_string())?;
     let kj = &mix.kjmix;
     let mut key = Vec::with_capacity(kj.nrows() * kj.ncols() + 3);
@@ -237,34 +269,75 @@ fn jet_logic_key(v: &Vehicle) -> Result<Vec<u64>, String> {
     key.push(v.rcs.activation_threshold.to_bits());
     key.push(v.rcs.pwm_period_s.to_bits());
     key.push(v.rcs.pwm_min_on_time_s.to_bits());
+    if kind == DfKind::ZSampling {
+        // The modulators run at the sample period, and the search stops below its Nyquist.
+        key.push(v.sampling.period_s.to_bits());
+    }
     Ok(key)
+}
+
+/// Which describing functions a sweep's limit-cycle check uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum DfKind {
+    /// Modulators at their own period, N(a, ω) (the s domain; z with `modulators = "own"`).
+    Own,
+    /// z domain, modulators tied to the sampling: N(a) of the period-averaged jet logic.
+    ZSampling,
+}
+
+impl DfKind {
+    fn of(a: &crate::spec::AnalysisSpec) -> DfKind {
+        match (a.domain, a.modulators) {
+            (TimeDomain::Z, Modulators::Sampling) => DfKind::ZSampling,
+            _ => DfKind::Own,
+        }
+    }
 }
 
 /// The describing-function tables of a vehicle's RCS axes (its jet mixing and modulators), as
 /// a sweep builds them.
 pub fn describing_tables(v: &Vehicle) -> Result<RcsDescribing, String> {
+    tables_of(v, DfKind::Own)
+}
+
+fn tables_of(v: &Vehicle, kind: DfKind) -> Result<RcsDescribing, String> {
     let mix = mixing(v).map_err(|e| e.to_string())?;
-    rcs_describing(&mix, &v.rcs, &Default::default()).map_err(|e| e.to_string())
+    match kind {
+        DfKind::Own => rcs_describing(&mix, &v.rcs, &Default::default()),
+        DfKind::ZSampling => {
+            let z = SampledOptions::from_vehicle(v);
+            z.validate().map_err(|e| e.to_string())?;
+            rcs_describing_sampled(
+                &mix,
+                &v.rcs,
+                z.sample_period_s,
+                0.95 * z.nyquist_rad_s(),
+                &Default::default(),
+            )
+        }
+    }
+    .map_err(|e| e.to_string())
 }
 
 impl DfTables {
-    fn new(nominal: &Vehicle) -> Result<DfTables, String> {
+    fn new(nominal: &Vehicle, kind: DfKind) -> Result<DfTables, String> {
         Ok(DfTables {
-            nominal_key: jet_logic_key(nominal)?,
-            nominal: Arc::new(describing_tables(nominal)?),
+            kind,
+            nominal_key: jet_logic_key(nominal, kind)?,
+            nominal: Arc::new(tables_of(nominal, kind)?),
             other: Mutex::new(HashMap::new()),
         })
     }
 
     fn for_case(&self, v: &Vehicle) -> Result<Arc<RcsDescribing>, String> {
-        let key = jet_logic_key(v)?;
+        let key = jet_logic_key(v, self.kind)?;
         if key == self.nominal_key {
             return Ok(self.nominal.clone());
         }
         if let Some(t) = self.other.lock().expect("not poisoned").get(&key) {
             return Ok(t.clone());
         }
-        let t = Arc::new(describing_tables(v)?);
+        let t = Arc::new(tables_of(v, self.kind)?);
         let mut other = self.other.lock().expect("not poisoned");
         if other.len() < DF_CACHE_ENTRIES {
             other.insert(key, t.clone());
@@ -284,7 +357,7 @@ fn analyse_case(
     let values = sweep.plan.values(k);
     let outcome = guarded(|| {
         let (v, opts, tables) = case_inputs(sweep, df, k, &values)?;
-        analyze_case_with_df(&v, design, &opts, tables.as_deref()).map_err(|e| e.to_string())
+        sweep.analyse(&v, design, &opts, tables.as_deref())
     });
     let record = CaseRecord {
         case_id: k,
@@ -627,6 +700,11 @@ pub fn run(
     progress: &dyn Progress,
 ) -> Result<RunReport, RunError> {
     let started = Instant::now();
+    if opts.gpu.is_some() && sweep.spec.analysis.domain == TimeDomain::Z {
+        return Err(RunError::Refused(
+            "the z-domain analysis runs on the CPU only: use --backend cpu (or auto)".into(),
+        ));
+    }
     let pool = {
         let mut b = rayon::ThreadPoolBuilder::new();
         if let Some(n) = opts.threads {
@@ -684,11 +762,15 @@ pub fn run(
     let nominal = sweep.plan.base_vehicle();
     let design = design(nominal).map_err(|e| RunError::Design(e.to_string()))?;
     let df = if sweep.spec.analysis.describing_function {
-        Some(DfTables::new(nominal).map_err(RunError::Describing)?)
+        Some(
+            DfTables::new(nominal, DfKind::of(&sweep.spec.analysis))
+                .map_err(RunError::Describing)?,
+        )
     } else {
         None
     };
     let params = sweep.param_names();
+    let domain = sweep.spec.analysis.domain.name();
     let shard = opts.shard;
     let total = sweep.plan.cases();
     let out = opts.out.clone();
@@ -708,7 +790,7 @@ pub fn run(
                 let written = (|| -> io::Result<Vec<manifest::PartFile>> {
                     same_directory(&out, identity)?;
                     let mut files = Vec::with_capacity(results::TABLES.len());
-                    for (table, rb) in results::record_batches(&params, &records) {
+                    for (table, rb) in results::record_batches(&params, domain, &records) {
                         let rel = manifest::part_path(&table, shard, b);
                         files.push(results::write_parquet_atomic(&out, &rel, &rb)?);
                     }

@@ -290,6 +290,21 @@ impl Plan {
                 .path
                 .resolve(vehicle)
                 .map_err(|e| spec.param_error(i, e.message))?;
+            let domain = spec.analysis.domain;
+            let ignored = match domain {
+                crate::spec::TimeDomain::S => crate::params::s_domain_ignores(p.path.as_str()),
+                crate::spec::TimeDomain::Z => crate::params::z_domain_ignores(p.path.as_str()),
+            };
+            if let Some(why) = ignored {
+                return Err(spec.param_error(
+                    i,
+                    format!(
+                        "`{}` has no effect with [analysis] domain = \"{}\" ({why})",
+                        p.path.as_str(),
+                        domain.name()
+                    ),
+                ));
+            }
             if spec.analysis.model == crate::spec::Model::Rigid {
                 if let Some(why) = crate::params::rigid_ignores(p.path.as_str()) {
                     return Err(spec.param_error(

@@ -139,6 +139,43 @@ impl Model {
     }
 }
 
+/// Continuous or sampled-data analysis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TimeDomain {
+    /// L(jω), eigenvalues in s.
+    S,
+    /// The vehicle's `[sampling]`: ZOH plant with computational delay, Tustin controller,
+    /// L(e^{jωT}), eigenvalues in z.
+    Z,
+}
+
+impl TimeDomain {
+    pub fn name(self) -> &'static str {
+        match self {
+            TimeDomain::S => "s",
+            TimeDomain::Z => "z",
+        }
+    }
+}
+
+/// How the jet modulators are timed in a z-domain limit-cycle check.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Modulators {
+    /// Period T, each pulse starting at its sample: N(a) of the period-averaged jet logic.
+    Sampling,
+    /// The vehicle's own PWM period: N(a, ω).
+    Own,
+}
+
+impl Modulators {
+    pub fn name(self) -> &'static str {
+        match self {
+            Modulators::Sampling => "sampling",
+            Modulators::Own => "own",
+        }
+    }
+}
+
 /// `[analysis]`: how each case is analysed (all keys optional).
 #[derive(Debug, Clone, PartialEq)]
 pub struct AnalysisSpec {
@@ -150,6 +187,9 @@ pub struct AnalysisSpec {
     pub per_decade: usize,
     /// Describing-function limit-cycle check of the RCS loops.
     pub describing_function: bool,
+    pub domain: TimeDomain,
+    /// z domain only.
+    pub modulators: Modulators,
 }
 
 impl Default for AnalysisSpec {
@@ -162,6 +202,8 @@ impl Default for AnalysisSpec {
             w_max_rad_s: d.w_max_rad_s,
             per_decade: d.per_decade,
             describing_function: true,
+            domain: TimeDomain::S,
+            modulators: Modulators::Sampling,
         }
     }
 }
@@ -195,6 +237,26 @@ fn analysis(t: &Tbl) -> Result<AnalysisSpec, InputError> {
         ));
     }
     let describing_function = t.bool_or("describing_function", true)?;
+    let domain = match t.choice_or("domain", &["s", "z"], "s")? {
+        "z" => TimeDomain::Z,
+        _ => TimeDomain::S,
+    };
+    if domain == TimeDomain::Z && t.has("delays") {
+        return Err(t.error(
+            "delays",
+            "applies to domain = \"s\": the z-domain model carries its delays as samples",
+        ));
+    }
+    if domain == TimeDomain::S && t.has("modulators") {
+        return Err(t.error(
+            "modulators",
+            "applies to domain = \"z\" (the jet modulators' timing against the sampling)",
+        ));
+    }
+    let modulators = match t.choice_or("modulators", &["sampling", "own"], "sampling")? {
+        "own" => Modulators::Own,
+        _ => Modulators::Sampling,
+    };
     t.finish(&[])?;
     Ok(AnalysisSpec {
         model,
@@ -203,6 +265,8 @@ fn analysis(t: &Tbl) -> Result<AnalysisSpec, InputError> {
         w_max_rad_s,
         per_decade,
         describing_function,
+        domain,
+        modulators,
     })
 }
 

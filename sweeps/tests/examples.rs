@@ -27,7 +27,12 @@ fn example_specs_parse_and_resolve() {
     let names: Vec<&str> = all.iter().map(|(n, _)| n.as_str()).collect();
     assert_eq!(
         names,
-        ["entry-lhs.toml", "monte-carlo.toml", "small-grid.toml"]
+        [
+            "entry-lhs.toml",
+            "monte-carlo.toml",
+            "sampled-delays.toml",
+            "small-grid.toml"
+        ]
     );
     let v = shuttle();
     for (name, spec) in &all {
@@ -46,4 +51,7 @@ fn example_specs_parse_and_resolve() {
     assert_eq!(by("entry-lhs.toml").sampler, SamplerKind::Lhs);
     assert_eq!(by("entry-lhs.toml").cases, 20_000);
     assert_eq!(by("monte-carlo.toml").sampler, SamplerKind::MonteCarlo);
+    let z = by("sampled-delays.toml");
+    assert_eq!(z.analysis.domain, disperse_sweeps::spec::TimeDomain::Z);
+    assert_eq!(z.cases, 3 * 4 * 3 * 3);
 }

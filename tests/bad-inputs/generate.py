@@ -54,6 +54,10 @@ VEHICLE = [
     ("controller-r-negative", lambda t: sub(t, r"^r = \{ value = \[30.0\]", "r = { value = [-30.0]")),
     ("pwm-min-on-longer-than-period", lambda t: sub(t, r"^pwm_min_on_time_s = \{ value = 0.004", "pwm_min_on_time_s = { value = 0.08")),
     ("rcs-negative-threshold", lambda t: sub(t, r"^activation_threshold = \{ value = 0.008", "activation_threshold = { value = -0.008")),
+    ("sampling-zero-period", lambda t: sub(t, r"^period_s = \{ value = 0.04", "period_s = { value = 0.0")),
+    ("sampling-delay-fifty-one-samples", lambda t: sub(t, r"^computational_delay_s = \{ value = 0.02", "computational_delay_s = { value = 2.05")),
+    ("sampling-fractional-estimate-delay", lambda t: sub(t, r"^estimate_delay_samples = \{ value = 1,", "estimate_delay_samples = { value = 1.5,")),
+    ("sampling-unknown-key", lambda t: sub(t, r"^period_s = \{ value = 0.04", "period = { value = 0.04")),
     # Valid as a file, but with no lateral surface effectiveness the surface (aero) design
     # cannot stabilise the directionally unstable Dutch roll: LQR has no stabilising solution.
     ("not-stabilisable", lambda t: re.sub(r"^(cl|cn|cy)_delta_per_deg = \{ value = [-0-9.e]+", r"\1_delta_per_deg = { value = 0.0", t, flags=re.M)),
@@ -85,6 +89,8 @@ range = { from = 2.0, to = 10.0 }
 steps = 3
 """
 
+ZSPEC = SPEC.replace('model = "rigid"', 'model = "rigid"\ndomain = "z"')
+
 SWEEP = [
     ("syntax-error", SPEC.replace('name = "bad"', 'name = "bad')),
     ("unknown-key", SPEC.replace("seed = 1", "sed = 1")),
@@ -114,6 +120,14 @@ SWEEP = [
     ("grid-too-large-without-force", GRID.replace("steps = 3", "steps = 3") + "".join(
         f'\n[[param]]\npath = "flex.mode[{i}].frequency_rad_s"\nscale = {{ from = 0.9, to = 1.1 }}\nsteps = 10\n' for i in range(1, 10))),
     ("rigid-model-sensor-parameter", SPEC.replace("flight.qbar_psf", "sensors.gyro.delay_s").replace("from = 2.0, to = 10.0", "from = 0.01, to = 0.04")),
+    ("z-sampling-parameter-in-s", SPEC.replace("flight.qbar_psf", "sampling.period_s").replace("from = 2.0, to = 10.0", "from = 0.02, to = 0.05")),
+    ("z-sensor-delay-parameter", ZSPEC.replace("flight.qbar_psf", "sensors.alpha_beta_delay_s").replace("from = 2.0, to = 10.0", "from = 0.02, to = 0.08")),
+    ("z-delays-key", ZSPEC.replace('domain = "z"', 'domain = "z"\ndelays = "pade"')),
+    ("z-modulators-in-s", SPEC.replace('model = "rigid"', 'model = "rigid"\nmodulators = "own"')),
+    ("z-unknown-domain", SPEC.replace('model = "rigid"', 'model = "rigid"\ndomain = "w"')),
+    ("z-unknown-modulators", ZSPEC.replace('domain = "z"', 'domain = "z"\nmodulators = "async"')),
+    ("z-period-outside-domain", ZSPEC.replace("flight.qbar_psf", "sampling.period_s").replace("from = 2.0, to = 10.0", "from = -0.01, to = 0.05")),
+    ("z-path-typo", ZSPEC.replace("flight.qbar_psf", "sampling.period").replace("from = 2.0, to = 10.0", "from = 0.02, to = 0.05")),
     ("values-empty", GRID.replace("range = { from = 2.0, to = 10.0 }\nsteps = 3", "values = []")),
 ]
 

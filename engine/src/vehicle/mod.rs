@@ -273,6 +273,18 @@ pub struct RcsLogic {
     pub pwm_min_on_time_s: f64,
 }
 
+/// Sampling of the flight computer: the discrete-time (z-domain) model of the control loop.
+/// The continuous analysis does not use it (it models the same delays by the sensor delays).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sampling {
+    /// Control sample period T, s.
+    pub period_s: f64,
+    /// Computational delay from a sample to the demands reaching the plant inputs, s.
+    pub computational_delay_s: f64,
+    /// Extra whole-sample delays (z⁻¹) on the α, β, φ, θ estimates.
+    pub estimate_delay_samples: usize,
+}
+
 /// LQR weights for one design step: Q diagonal (per state) and R diagonal (per input).
 #[derive(Debug, Clone, PartialEq)]
 pub struct LqrWeights {
@@ -315,5 +327,6 @@ pub struct Vehicle {
     pub options: ModelOptions,
     pub gust: Gust,
     pub rcs: RcsLogic,
+    pub sampling: Sampling,
     pub controller: ControllerDesign,
 }

@@ -67,6 +67,7 @@ pub fn parse_vehicle_doc(doc: &Doc) -> Result<Vehicle, InputError> {
         },
     };
     let rcs = rcs(root.opt_table("rcs")?)?;
+    let sampling = sampling(root.opt_table("sampling")?)?;
     let controller = controller(&root.table("controller")?)?;
     root.finish(&[])?;
 
@@ -85,6 +86,7 @@ pub fn parse_vehicle_doc(doc: &Doc) -> Result<Vehicle, InputError> {
         options,
         gust,
         rcs,
+        sampling,
         controller,
     })
 }
@@ -549,6 +551,40 @@ fn rcs(t: Option<Tbl>) -> Result<RcsLogic, InputError> {
         t.finish(&[])?;
     }
     Ok(r)
+}
+
+/// `[sampling]`; without it, the source's Section 3 values (T = 40 ms, 20 ms computational
+/// delay, one extra z⁻¹ on the estimates). The z-domain model's own limits apply
+/// (`disperse_engine::zdomain::SampledOptions::validate`).
+fn sampling(t: Option<Tbl>) -> Result<Sampling, InputError> {
+    let mut s = Sampling {
+        period_s: 0.04,
+        computational_delay_s: 0.02,
+        estimate_delay_samples: 1,
+    };
+    if let Some(t) = t {
+        s.period_s = t.f64_or_where("period_s", s.period_s, "a period in (0, 1] s", |x| {
+            x > 0.0 && x <= 1.0
+        })?;
+        s.computational_delay_s = t.f64_or_where(
+            "computational_delay_s",
+            s.computational_delay_s,
+            "a delay ≥ 0",
+            non_negative,
+        )?;
+        if s.computational_delay_s > 50.0 * s.period_s {
+            return Err(t.error(
+                "computational_delay_s",
+                "more than 50 sample periods: a units mistake?",
+            ));
+        }
+        s.estimate_delay_samples = t.usize_or("estimate_delay_samples", 1)?;
+        if s.estimate_delay_samples > 50 {
+            return Err(t.error("estimate_delay_samples", "expected 0 to 50 samples"));
+        }
+        t.finish(&[])?;
+    }
+    Ok(s)
 }
 
 fn weights(t: &Tbl, key: &str, nq: usize, nr: usize) -> Result<LqrWeights, InputError> {
