@@ -1,4 +1,5 @@
-//! Independent checks of the time-domain integrator.
+//! Independent checks of the time-domain integrator, and of the z-domain sampled-data loop
+//! in time against the z analysis's discrete closed loop (below).
 //!
 //! A relay in negative feedback around G(s) = K/(s(s+1)(s+10)) has an exact symmetric limit
 //! cycle that Tsypkin's method gives in closed form (the partial-fraction terms of G driven by
@@ -7,7 +8,14 @@
 //! realisation of G (controllable canonical form), the relay switching inside a step handled
 //! as the jets are (input averaged over the step, so the impulse is exact).
 
-use disperse_engine::simulate::{expm, measure, zoh, Stepper};
+use disperse_engine::analysis::AnalysisOptions;
+use disperse_engine::control::{design, Config, ALL_LOOPS};
+use disperse_engine::plant::PlantOptions;
+use disperse_engine::simulate::{
+    expm, measure, simulate, zoh, Scenario, Signal, SimError, SimOptions, Stepper,
+};
+use disperse_engine::vehicle::{builtin, Vehicle};
+use disperse_engine::zdomain::{DiscreteCaseModel, SampledOptions};
 use faer::Mat;
 use std::f64::consts::PI;
 
@@ -210,3 +218,197 @@ fn zoh_matches_series_for_a_stiff_coupled_system() {
     let err = (&e1 * &e2 - Mat::<f64>::identity(n, n)).norm_max();
     assert!(err < 1e-9, "{err}");
 }
+
+
+// ---------------------------------------------------------------------------------------------
+// The z-domain sampled-data loop in time against the z analysis's discrete closed loop.
+//
+// With the RCS loops open (`aero_only`) every part of the simulated loop is linear, so the
+// simulation and the discrete closed-loop model of `DiscreteCaseModel::closed_loop` describe
+// the same sampled sequence exactly. They compute it independently: the simulator steps the
+// continuous plant by 1 ms exact-ZOH steps, switches the held demand on the step where τ_c
+// ends and runs its own delay lines; the model discretises the plant over whole samples by
+// the modified z-transform (e^{A(T−f)}, e^{Af}) with the delays as states. Only rounding
+// separates them (the two products of matrix exponentials differ in the last bits, ~1e-13
+// relative per sample, and the loop's slowest modes are near |z| = 1 so errors neither grow
+// nor die out over a few hundred samples). A shift of the delay by one 1 ms step changes the
+// demands by ~ω·h ≈ 1e-3 relative, which the comparison must (and does) resolve.
+
+
+const DEG: f64 = PI / 180.0;
+
+/// A small start on both axes, nothing else.
+fn perturbation() -> Scenario {
+    Scenario {
+        name: "perturbation".into(),
+        alpha_cmd_rad: Signal::Zero,
+        mu_cmd_rad: Signal::Zero,
+        gust_ft_s: Signal::Zero,
+        initial: vec![("q".into(), 0.2 * DEG), ("r".into(), 0.2 * DEG)],
+    }
+}
+
+fn shuttle() -> Vehicle {
+    builtin("shuttle-entry").unwrap().1
+}
+
+fn z_sim_options(v: &Vehicle, rigid: bool, z: &SampledOptions, duration_s: f64) -> SimOptions {
+    let mut o = SimOptions::new(v, Config::AeroOnly, duration_s);
+    o.sampled = Some(z.clone());
+    o.log_dt_s = z.sample_period_s; // one log row per sample, at the sampling instant
+    if rigid {
+        o.plant = PlantOptions::rigid(v.options.rate_axes, v.options.turn_coordination);
+        o.flex_filters = false;
+    }
+    o
+}
+
+/// The seven demands at the sampling instants: simulated with `sim_z`, and propagated by the
+/// z analysis's closed loop with `model_z` (rows: samples, columns: loops).
+fn demand_sequences(
+    rigid: bool,
+    sim_z: &SampledOptions,
+    model_z: &SampledOptions,
+    duration_s: f64,
+) -> (Vec<[f64; 7]>, Vec<[f64; 7]>) {
+    let v = shuttle();
+    let d = design(&v).unwrap();
+    let sc = perturbation();
+    let opts = z_sim_options(&v, rigid, sim_z, duration_s);
+    let r = simulate(&v, &d, &sc, &opts).unwrap();
+    let cols: Vec<&[f64]> = ALL_LOOPS
+        .iter()
+        .map(|l| r.history.column(&format!("demand_{}", l.name())).unwrap())
+        .collect();
+    let sim: Vec<[f64; 7]> = (0..r.history.time().len())
+        .map(|k| std::array::from_fn(|i| cols[i][k]))
+        .collect();
+
+    let aopts = AnalysisOptions {
+        plant: Some(opts.plant.clone()),
+        flex_filters: opts.flex_filters,
+        ..AnalysisOptions::default()
+    };
+    let model = DiscreteCaseModel::new(&v, &d, &aopts, model_z).unwrap();
+    let cl = model.closed_loop(&Config::AeroOnly.loops()).ss;
+    // The equivalent initial state: the same plant states, delay lines and controller at 0.
+    let mut x = Mat::<f64>::zeros(cl.nx(), 1);
+    for (name, val) in &sc.initial {
+        x[(cl.state(name).unwrap(), 0)] = *val;
+    }
+    let mut zseq = Vec::with_capacity(sim.len());
+    for _ in 0..sim.len() {
+        let y = &cl.c * &x;
+        zseq.push(std::array::from_fn(|i| y[(i, 0)]));
+        x = &cl.a * &x;
+    }
+    (sim, zseq)
+}
+
+/// Largest difference over samples and loops, each loop's error relative to its own peak.
+fn worst_relative(a: &[[f64; 7]], b: &[[f64; 7]]) -> f64 {
+    (0..7)
+        .map(|i| {
+            let peak = b.iter().map(|r| r[i].abs()).fold(0.0, f64::max);
+            assert!(peak > 0.0, "loop {i} never moves");
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x[i] - y[i]).abs())
+                .fold(0.0, f64::max)
+                / peak
+        })
+        .fold(0.0, f64::max)
+}
+
+fn zopts(t: f64, tau: f64, n: usize) -> SampledOptions {
+    SampledOptions {
+        sample_period_s: t,
+        input_delay_s: tau,
+        estimate_delay_samples: n,
+    }
+}
+
+/// Sampled demands, simulation against the discrete closed loop, for the four kinds of delay
+/// split: τ_c inside the sample (the source's T = 40 ms, τ_c = 20 ms), a whole sample plus a
+/// fraction (T = 50 ms, τ_c = 65 ms: d = 1, f = 15 ms, two estimate z⁻¹), whole samples only
+/// (τ_c = T, no estimate delay) and none (τ_c = 0, full model: no direct feedthrough).
+///
+/// Tolerances, on each loop's error relative to its peak over 20 s (400–500 samples):
+/// * rigid model 1e-7 (measured ≤ 9.5e-9): rounding only, growing slowly through the neutral
+///   integrators and the slightly unstable phugoid.
+/// * full model 1e-5 (measured 1.8e-6): the hydraulic actuators' pressure states make the
+///   plant matrix badly scaled (entries up to 2.5e7), and e^{Ah} of that block is accurate to
+///   only a few 1e-6 relative in double precision by either route: against a 60-digit
+///   (mpmath) reference, one 40 ms exponential errs by 1–4e-6 and forty 1 ms ones by 2–7e-6
+///   on the pressure row. The two sides here differ by 2e-6 from the first sample on.
+#[test]
+fn z_simulation_matches_the_discrete_closed_loop() {
+    let mut failed = Vec::new();
+    for (rigid, z, tol) in [
+        (false, zopts(0.04, 0.02, 1), 1e-5),
+        (true, zopts(0.05, 0.065, 2), 1e-7),
+        (true, zopts(0.04, 0.04, 0), 1e-7),
+        (false, zopts(0.04, 0.0, 1), 1e-5),
+    ] {
+        let (sim, zseq) = demand_sequences(rigid, &z, &z, 20.0);
+        assert_eq!(sim.len(), (20.0 / z.sample_period_s).round() as usize + 1);
+        let err = worst_relative(&sim, &zseq);
+        eprintln!(
+            "rigid {rigid}, {z:?}: {} samples, worst relative error {err:.3e} (tolerance {tol:.0e})",
+            sim.len()
+        );
+        if !(err < tol) {
+            failed.push((rigid, z, err));
+        }
+    }
+    assert!(failed.is_empty(), "{failed:?}");
+}
+
+/// The comparison resolves the delays: one integration step (1 ms) more or less computational
+/// delay, or one estimate z⁻¹ more, in the simulation than in the model is far outside the
+/// tolerances above (measured 1.6e-3 and 3.9e-2 on the rigid model).
+#[test]
+fn z_comparison_detects_a_one_step_delay_error() {
+    let z = zopts(0.04, 0.02, 1);
+    for (what, sim_z) in [
+        ("τ_c + 1 ms", zopts(0.04, 0.021, 1)),
+        ("τ_c − 1 ms", zopts(0.04, 0.019, 1)),
+        ("one more estimate z⁻¹", zopts(0.04, 0.02, 2)),
+    ] {
+        let (sim, zseq) = demand_sequences(true, &sim_z, &z, 20.0);
+        let err = worst_relative(&sim, &zseq);
+        eprintln!("{what}: worst relative error {err:.3e}");
+        assert!(err > 1e-4, "{what}: {err}");
+    }
+}
+
+fn sim_error(z: SampledOptions, rigid: bool) -> String {
+    let v = shuttle();
+    let d = design(&v).unwrap();
+    let mut o = z_sim_options(&v, rigid, &z, 1.0);
+    o.log_dt_s = o.dt_s;
+    match simulate(&v, &d, &perturbation(), &o) {
+        Err(SimError::Invalid(m)) => m,
+        Err(e) => panic!("{z:?}: unexpected error {e}"),
+        Ok(_) => panic!("{z:?}: ran"),
+    }
+}
+
+/// The demand must change on a step boundary: T and the fraction of τ_c are whole steps.
+#[test]
+fn z_simulation_rejects_delays_off_the_step_grid() {
+    let m = sim_error(zopts(0.04, 0.0205, 1), true);
+    assert!(m.contains("fractional part") && m.contains("0.0205"), "{m}");
+    // 40.5 ms = one sample + 0.5 ms: the whole sample is fine, the fraction is not.
+    let m = sim_error(zopts(0.04, 0.0405, 1), true);
+    assert!(m.contains("fractional part"), "{m}");
+    let m = sim_error(zopts(0.0405, 0.02, 1), true);
+    assert!(m.contains("sampling period"), "{m}");
+    // Options the z analysis rejects are rejected here too, by the same check.
+    let m = sim_error(zopts(0.04, -0.01, 1), true);
+    assert!(m.contains("input_delay_s"), "{m}");
+    // τ_c = 0 on the rigid model: its accel_z feeds the surface commands straight through.
+    let m = sim_error(zopts(0.04, 0.0, 1), true);
+    assert!(m.contains("algebraic loop"), "{m}");
+}
+

@@ -28,6 +28,18 @@
 //! the controller is continuous and part of the one linear system. Either way the jet logic
 //! runs at the PWM period, as the describing function assumes.
 //!
+//! With [`SimOptions::sampled`] the loop is the z analysis's sampled-data model
+//! ([`crate::zdomain`]) run in time: the plant without the sensor transport delays (exact
+//! form, filters kept), the controller Tustin-discretised by the same pre-warped steps
+//! ([`crate::zdomain::controller_steps`], [`crate::zdomain::discretise_controller`]) and
+//! sampled every T; its inputs α, β, φ, θ estimates read through `estimate_delay_samples`
+//! extra samples of delay; the seven demands computed at kT reach the plant (surfaces through
+//! KSmix, the RCS through the jet logic) at kT + τ_c and are held until the next arrive, T
+//! later. The step must divide T and the fraction of τ_c (τ_c mod T), so each new demand
+//! lands on a step boundary. The PWMs keep their own period and sample the demand held at the
+//! plant. With the RCS loops open this is linear and the sampled demands are those of
+//! `DiscreteCaseModel::closed_loop` (`engine/tests/simulate.rs` checks it).
+//!
 //! # Commands
 //!
 //! The controller has no command inputs of its own; a command enters as the error the
@@ -39,6 +51,7 @@
 
 pub(crate) mod discrete;
 mod oscillation;
+mod sampled;
 
 pub use discrete::{expm, zoh, OutputMap, Stepper};
 pub use oscillation::{measure, settling_time, Oscillation};
@@ -53,6 +66,8 @@ use crate::describing::{
 };
 use crate::plant::{build_plant, DelayModel, PlantError, PlantOptions};
 use crate::vehicle::Vehicle;
+use crate::zdomain::SampledOptions;
+use sampled::SampledController;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
@@ -168,11 +183,16 @@ pub struct SimOptions {
     pub duration_s: f64,
     /// Integration step; must divide the PWM period (and the control sample period).
     pub dt_s: f64,
-    /// Control sample period (`None`: continuous controller).
+    /// Control sample period (`None`: continuous controller) of the simple sampled controller
+    /// on the continuous plant (Padé sensor delays, no computational delay).
     pub sample_s: Option<f64>,
+    /// The sampled-data loop exactly as the z analysis models it (see the module
+    /// documentation); excludes `sample_s`.
+    pub sampled: Option<SampledOptions>,
     /// Logging interval (a whole number of steps).
     pub log_dt_s: f64,
-    /// Plant options; delays are always Padé states here.
+    /// Plant options; `delays` is ignored: Padé states, or with `sampled` none (the z model's
+    /// computational and estimate delays replace the sensor transport delays).
     pub plant: PlantOptions,
     /// The controller's flex filters.
     pub flex_filters: bool,
@@ -189,6 +209,7 @@ impl SimOptions {
             duration_s,
             dt_s: 1e-3,
             sample_s: None,
+            sampled: None,
             log_dt_s: 0.01,
             plant: PlantOptions::from_vehicle(v),
             flex_filters: true,
@@ -340,6 +361,16 @@ impl Log {
     }
 }
 
+/// How the controller runs.
+enum Mode {
+    /// Continuous, part of one linear system with the plant.
+    Continuous,
+    /// Sampled every this many steps by its own exact discretisation.
+    Sampled(usize),
+    /// The z analysis's sampled-data loop.
+    Z(SampledController),
+}
+
 /// Simulates `scenario` on vehicle `v` with controller `design`.
 pub fn simulate(
     v: &Vehicle,
@@ -361,8 +392,18 @@ pub fn simulate(
         .sample_s
         .map(|ts| whole_steps("the control sample period", ts, dt))
         .transpose()?;
+    if opts.sample_s.is_some() && opts.sampled.is_some() {
+        return Err(SimError::Invalid(
+            "give either the simple sampled controller (sample_s) or the z-domain sampled-data loop, not both".into(),
+        ));
+    }
     let mut popts = opts.plant.clone();
-    popts.delays = DelayModel::Pade;
+    // The z model has no sensor transport delays: its τ_c and estimate z⁻¹ stand in for them.
+    popts.delays = if opts.sampled.is_some() {
+        DelayModel::Exact
+    } else {
+        DelayModel::Pade
+    };
     let plant = build_plant(v, &popts)?;
     let sel = JetSelection::from_mat(plant.mixing.kjmix.as_ref(), v.rcs.activation_threshold)?;
     for (g, t) in v.thrusters.iter().enumerate() {
@@ -568,8 +609,13 @@ pub fn simulate(
     };
 
     let total_states;
-    match sample_steps {
-        None => {
+    let mode = match (&opts.sampled, sample_steps) {
+        (Some(z), _) => Mode::Z(SampledController::new(&ctrl, design, z, dt)?),
+        (None, Some(k)) => Mode::Sampled(k),
+        (None, None) => Mode::Continuous,
+    };
+    match mode {
+        Mode::Continuous => {
             // One linear system: [x; μ_true; xc] driven by w = [throttles, gust, α_c, μ_c].
             let nw = nj + 3;
             let e = Mat::from_fn(nu, nw, |i, j| {
@@ -706,7 +752,7 @@ pub fn simulate(
                 st.step();
             }
         }
-        Some(ts_steps) => {
+        Mode::Sampled(ts_steps) => {
             let ts = ts_steps as f64 * dt;
             let mut st = Stepper::new(a_p.as_ref(), b_p.as_ref(), dt);
             let nl = plant_logs.len();
@@ -784,6 +830,136 @@ pub fn simulate(
                         mu_t,
                         ctl.x_at(imu),
                         &d,
+                        &surf,
+                        &levels,
+                    );
+                    jet_acc.iter_mut().for_each(|a| *a = 0.0);
+                    acc_steps = 0;
+                }
+                if k == steps {
+                    break;
+                }
+                for g in 0..nj {
+                    jet_acc[g] += thr[g];
+                }
+                acc_steps += 1;
+                st.step();
+            }
+        }
+        Mode::Z(mut zc) => {
+            let ts_steps = zc.sample_steps;
+            let delay0 = zc.delay_steps == 0;
+            let mut st = Stepper::new(a_p.as_ref(), b_p.as_ref(), dt);
+            let nl = plant_logs.len();
+            let nm = rows.len();
+            // With τ_c = 0 the demand computed from a sample reaches the plant at that very
+            // instant: a direct feedthrough from a closed path back to a measured signal
+            // would be an algebraic loop (through the jet logic too). The full model has none;
+            // the rigid model's accel_z has one (surfaces and jets act on Nz directly).
+            if delay0 {
+                let mut worst: f64 = 0.0;
+                for i in 0..nm {
+                    if rcs_closed {
+                        for j in 0..nj {
+                            worst = worst.max(dm[(i, j)].abs());
+                        }
+                    }
+                    for j in 0..7 {
+                        let via: f64 = (0..nu).map(|q| dm[(i, q)] * ms[(q, j)]).sum();
+                        worst = worst.max(via.abs());
+                    }
+                }
+                if worst > 1e-9 {
+                    return Err(SimError::Invalid(format!(
+                        "a computational delay of 0 s with this plant's direct feedthrough (up to {worst:.3} from a closed loop's input to a measured signal) is an algebraic loop the sampled controller cannot compute; give a delay of at least one integration step ({dt} s)"
+                    )));
+                }
+            }
+            // Outputs over [x; u]: measured signals, then logged ones.
+            let om = Mat::from_fn(nm + nl, nx + nu, |i, j| {
+                let r = if i < nm {
+                    rows[i]
+                } else {
+                    plant_logs[i - nm].0
+                };
+                if j < n {
+                    p.c[(r, j)]
+                } else if j < nx {
+                    0.0
+                } else {
+                    p.d[(r, j - nx)]
+                }
+            });
+            let mut outs = OutputMap::new(om);
+            init(&mut |i, x| st.set_x(i, x))?;
+            total_states = nx + zc.states();
+            let mut u = vec![0.0; nu];
+            // `computed`: the controller's latest demands; `applied`: those at the plant.
+            let mut computed = [0.0; 7];
+            let mut applied = [0.0; 7];
+            let mut surf = vec![0.0; ns];
+            let set_surf = |surf: &mut [f64], v: &[f64; 7]| {
+                for (s, cmd) in surf.iter_mut().enumerate() {
+                    *cmd = (4..7).map(|j| ms[(nj + s, j)] * v[j]).sum();
+                }
+            };
+            for k in 0..=steps {
+                let t = k as f64 * dt;
+                let sample = k % ts_steps == 0;
+                if let Some(v) = zc.arrived(k) {
+                    applied = v;
+                    set_surf(&mut surf, &applied);
+                }
+                let set_input = |u: &mut Vec<f64>, thr: &[f64], surf: &[f64]| {
+                    u[..nj].copy_from_slice(thr);
+                    u[nj..nj + ns].copy_from_slice(surf);
+                    u[u_gust] = scenario.gust_ft_s.at(t + 0.5 * dt);
+                };
+                // The sample reads the input held at its instant. With τ_c = 0 that is the
+                // demand it computes, which the closed paths do not feed through (checked
+                // above), so read first and apply at once; otherwise the input is known.
+                let take_sample = |zc: &mut SampledController, st: &Stepper, outs: &mut OutputMap| {
+                    let y = outs.eval(st);
+                    zc.sample(
+                        k,
+                        &y[..nm],
+                        scenario.alpha_cmd_rad.at(t),
+                        scenario.mu_cmd_rad.at(t),
+                    )
+                };
+                if sample && delay0 {
+                    set_input(&mut u, &thr, &surf);
+                    st.set_u(&u);
+                    computed = take_sample(&mut zc, &st, &mut outs);
+                    if let Some(v) = zc.arrived(k) {
+                        applied = v;
+                        set_surf(&mut surf, &applied);
+                    }
+                }
+                // The PWMs sample the demand held at the plant at their own period starts.
+                if k % pwm_steps == 0 && rcs_closed {
+                    jets.sample(t, &[applied[0], applied[1], applied[2], applied[3]]);
+                }
+                if rcs_closed {
+                    jets.throttles(t, dt, &mut thr);
+                }
+                set_input(&mut u, &thr, &surf);
+                st.set_u(&u);
+                if sample && !delay0 {
+                    computed = take_sample(&mut zc, &st, &mut outs);
+                }
+                if k % log_steps == 0 {
+                    let levels = jet_levels(&thr, &jet_acc, acc_steps);
+                    let mu_t = st.x_at(n);
+                    let y = outs.eval(&st).to_vec();
+                    emit(
+                        &mut log,
+                        &mut row,
+                        t,
+                        &y[nm..],
+                        mu_t,
+                        zc.mu(),
+                        &computed,
                         &surf,
                         &levels,
                     );
