@@ -1,5 +1,6 @@
 //! `disperse simulate`: the closed loop in time, with the real RCS jet logic and per-jet
-//! pulse-width modulators, and the oscillation each RCS loop settles into.
+//! pulse-width modulators, and the oscillation each RCS loop settles into. `--domain z` runs
+//! the sampled-data loop exactly as `analyze --domain z` models it.
 
 use std::path::{Path, PathBuf};
 
@@ -10,6 +11,8 @@ use disperse_engine::plant::PlantOptions;
 use disperse_engine::simulate::{self as sim, Scenario, SimOptions, SimResult};
 use disperse_reports::timeseries::{time_history_svg, write_parquet, Curve};
 use serde_json::json;
+
+use crate::zdomain::DomainArgs;
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum ScenarioName {
@@ -47,9 +50,16 @@ pub struct SimulateArgs {
     /// Integration step (s); must divide the PWM period.
     #[arg(long, default_value_t = 0.001)]
     pub dt_s: f64,
-    /// Sample the controller every SAMPLE_S seconds (outputs held); continuous if absent.
+    /// With --domain s: sample the controller every SAMPLE_S seconds (its own exact
+    /// discretisation, outputs held; Padé sensor delays, no computational delay); continuous
+    /// if absent. For the z analysis's sampled-data loop use --domain z instead.
     #[arg(long)]
     pub sample_s: Option<f64>,
+    /// --domain z: the z analysis's sampled-data loop (Tustin controller every T, demands
+    /// reaching the plant τ_c later, estimates delayed, no sensor transport delays); the step
+    /// must divide T and τ_c mod T.
+    #[command(flatten)]
+    pub domain: DomainArgs,
     /// Logging interval (s), a multiple of the step.
     #[arg(long, default_value_t = 0.01)]
     pub log_dt_s: f64,
@@ -148,6 +158,19 @@ fn summary(
         "duration_s": opts.duration_s,
         "dt_s": opts.dt_s,
         "sample_s": opts.sample_s,
+        "domain": if opts.sampled.is_some() { "z" } else { "s" },
+        "sampled": opts.sampled.as_ref().map(|z| {
+            let (d, f) = z.input_delay_split();
+            json!({
+                "sample_period_s": z.sample_period_s,
+                "input_delay_s": z.input_delay_s,
+                "input_delay_whole_samples": d,
+                "input_delay_fraction_s": f,
+                "estimate_delay_samples": z.estimate_delay_samples,
+                "controller": "Tustin, flex filters pre-warped at the notch, as analyze --domain z",
+                "plant_delays": "sensor transport delays replaced by the computational delay and the estimate delays",
+            })
+        }),
         "measure_from_s": opts.measure_from_s,
         "states": r.states,
         "steps": r.steps,
@@ -284,6 +307,13 @@ fn write_outputs(dir: &Path, r: &SimResult, summary: &serde_json::Value) -> Resu
 }
 
 pub fn run(args: &SimulateArgs) -> Result<()> {
+    let sampled = args.domain.sampled()?;
+    if sampled.is_some() && args.sample_s.is_some() {
+        return Err(super::flag_error(
+            "--sample-s",
+            "applies to --domain s only (--domain z samples at --sample-period-s)".into(),
+        ));
+    }
     let v = super::load_vehicle(&args.vehicle)?;
     let design = disperse_engine::control::design(&v)
         .map_err(|e| anyhow::anyhow!("{}: controller design failed: {e}", args.vehicle))?;
@@ -315,6 +345,7 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     let mut opts = SimOptions::new(&v, config, duration);
     opts.dt_s = args.dt_s;
     opts.sample_s = args.sample_s;
+    opts.sampled = sampled;
     opts.log_dt_s = args.log_dt_s;
     if let Some(m) = args.measure_from_s {
         opts.measure_from_s = m;
@@ -346,8 +377,14 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
         r.states,
         r.steps,
         opts.dt_s,
-        opts.sample_s
-            .map_or("continuous".to_string(), |t| format!("sampled every {t} s"))
+        match (&opts.sampled, opts.sample_s) {
+            (Some(z), _) => format!(
+                "sampled-data (z): T = {} s, computational delay {} s, {} extra samples on the estimates",
+                z.sample_period_s, z.input_delay_s, z.estimate_delay_samples
+            ),
+            (None, Some(t)) => format!("sampled every {t} s"),
+            (None, None) => "continuous".to_string(),
+        }
     );
     println!(
         "\noscillation of the RCS demands from t = {} s (amplitude: mean half peak-to-peak, the DF's a)",

@@ -159,3 +159,114 @@ fn manoeuvre_roll_step_and_rcs_activity() {
     assert!(rate_early > 1.0, "{rcs}");
     assert!(rate_late < 0.05 * rate_early, "{rate_late} vs {rate_early}");
 }
+
+/// `--domain z`: the sampled-data loop of `analyze --domain z` in time, with the real jets. The
+/// summary names the domain and the sampling; the source's manoeuvre still completes the roll
+/// step in ≈ 10 s (the z loop's extra ≈ 20 ms of hold lag barely changes it: measured 8.33 s
+/// in z against 8.3 s in s) with the RCS busy. The sample-against-model agreement itself is
+/// checked in `engine/tests/simulate.rs`.
+#[test]
+fn simulate_domain_z_reports_the_sampled_loop() {
+    let common = [
+        "simulate",
+        "--config",
+        "blended",
+        "--scenario",
+        "manoeuvre",
+        "--duration-s",
+        "30",
+        "--measure-from-s",
+        "14",
+        "--json",
+    ];
+    let z = run_json(&[&common[..], &["--domain", "z"]].concat());
+    assert_eq!(z["domain"], "z", "{z}");
+    let sp = &z["sampled"];
+    assert_eq!(sp["sample_period_s"], 0.04, "{sp}");
+    assert_eq!(sp["input_delay_s"], 0.02, "{sp}");
+    assert_eq!(sp["input_delay_whole_samples"], 0, "{sp}");
+    assert_eq!(sp["input_delay_fraction_s"], 0.02, "{sp}");
+    assert_eq!(sp["estimate_delay_samples"], 1, "{sp}");
+    assert!(z["sample_s"].is_null());
+    let s = run_json(&common);
+    assert_eq!(s["domain"], "s");
+    assert!(s["sampled"].is_null());
+    let settle = |v: &Value| v["manoeuvre"]["roll"]["settling_time_s"].as_f64().unwrap();
+    let (tz, ts) = (settle(&z), settle(&s));
+    assert!((5.0..=12.0).contains(&tz), "roll settling {tz} s in z");
+    assert!((tz - ts).abs() < 1.0, "roll settling {tz} s in z, {ts} s in s");
+    assert!(z["rcs_activity"]["jet_seconds"].as_f64().unwrap() > 1.0, "{z}");
+    // The z plant has no Padé sensor-delay states.
+    assert!(
+        z["states"].as_u64().unwrap() < s["states"].as_u64().unwrap(),
+        "{} vs {}",
+        z["states"],
+        s["states"]
+    );
+
+    // A delay of a whole sample and a fraction, and two estimate delays, on the rigid model.
+    let r = run_json(&[
+        "simulate",
+        "--rigid",
+        "--config",
+        "aero_only",
+        "--scenario",
+        "limit-cycle",
+        "--duration-s",
+        "2",
+        "--domain",
+        "z",
+        "--input-delay-s",
+        "0.06",
+        "--estimate-delay-samples",
+        "2",
+        "--json",
+    ]);
+    let sp = &r["sampled"];
+    assert_eq!(sp["input_delay_whole_samples"], 1, "{sp}");
+    let f = sp["input_delay_fraction_s"].as_f64().unwrap();
+    assert!((f - 0.02).abs() < 1e-12, "{sp}");
+    assert_eq!(sp["estimate_delay_samples"], 2, "{sp}");
+}
+
+/// The z flags need `--domain z`, `--sample-s` needs `--domain s`, and a delay off the step
+/// grid is refused: each exits 2 naming what is wrong.
+#[test]
+fn simulate_domain_flags_are_checked() {
+    for (args, needle) in [
+        (
+            vec!["--sample-period-s", "0.05"],
+            "--sample-period-s: applies to --domain z only",
+        ),
+        (
+            vec!["--input-delay-s", "0.02"],
+            "--input-delay-s: applies to --domain z only",
+        ),
+        (
+            vec!["--estimate-delay-samples", "2"],
+            "--estimate-delay-samples: applies to --domain z only",
+        ),
+        (
+            vec!["--domain", "z", "--sample-s", "0.04"],
+            "--sample-s: applies to --domain s only",
+        ),
+        (
+            vec!["--domain", "z", "--input-delay-s", "0.0205"],
+            "fractional part",
+        ),
+        (
+            vec!["--domain", "z", "--sample-period-s", "0"],
+            "--sample-period-s",
+        ),
+        (
+            vec!["--domain", "z", "--sample-period-s", "0.0405"],
+            "sampling period",
+        ),
+    ] {
+        let all = [&["simulate", "--duration-s", "1"][..], &args[..]].concat();
+        let out = disperse(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{all:?}: {err}");
+        assert!(err.contains(needle), "{all:?}: {err}");
+    }
+}

@@ -47,17 +47,6 @@ pub(crate) struct SampledController {
     u: Vec<f64>,
 }
 
-/// `what` as a whole number of steps h ≥ 0 (zero allowed, unlike [`super::whole_steps`]).
-fn steps_of(what: &str, s: f64, dt: f64) -> Result<usize, SimError> {
-    let k = (s / dt).round();
-    if (k * dt - s).abs() > 1e-9 * s.max(dt) {
-        return Err(SimError::Invalid(format!(
-            "{what} ({s} s) must be a whole number of integration steps ({dt} s)"
-        )));
-    }
-    Ok(k as usize)
-}
-
 impl SampledController {
     /// `ctrl` discretised as the z analysis does it, for a plant stepped every `dt`.
     pub fn new(
@@ -74,14 +63,14 @@ impl SampledController {
         // or the demand would change inside a step.
         let (d, f) = z.input_delay_split();
         let f_steps = if f > 0.0 {
-            steps_of(
-                &format!(
-                    "the fractional part f = τ_c − {d}·T of the computational delay τ_c = {} s",
+            let k = (f / dt).round();
+            if (k * dt - f).abs() > 1e-9 * f.max(dt) {
+                return Err(SimError::Invalid(format!(
+                    "the computational delay τ_c = {} s is {d} whole samples of T = {t} s and a fractional part f = {f:.9} s, which must be a whole number of integration steps ({dt} s) so that the demand changes on a step boundary",
                     z.input_delay_s
-                ),
-                f,
-                dt,
-            )?
+                )));
+            }
+            k as usize
         } else {
             0
         };
