@@ -194,8 +194,14 @@ fn simulate_domain_z_reports_the_sampled_loop() {
     let settle = |v: &Value| v["manoeuvre"]["roll"]["settling_time_s"].as_f64().unwrap();
     let (tz, ts) = (settle(&z), settle(&s));
     assert!((5.0..=12.0).contains(&tz), "roll settling {tz} s in z");
-    assert!((tz - ts).abs() < 1.0, "roll settling {tz} s in z, {ts} s in s");
-    assert!(z["rcs_activity"]["jet_seconds"].as_f64().unwrap() > 1.0, "{z}");
+    assert!(
+        (tz - ts).abs() < 1.0,
+        "roll settling {tz} s in z, {ts} s in s"
+    );
+    assert!(
+        z["rcs_activity"]["jet_seconds"].as_f64().unwrap() > 1.0,
+        "{z}"
+    );
     // The z plant has no Padé sensor-delay states.
     assert!(
         z["states"].as_u64().unwrap() < s["states"].as_u64().unwrap(),

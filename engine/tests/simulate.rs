@@ -219,7 +219,6 @@ fn zoh_matches_series_for_a_stiff_coupled_system() {
     assert!(err < 1e-9, "{err}");
 }
 
-
 // ---------------------------------------------------------------------------------------------
 // The z-domain sampled-data loop in time against the z analysis's discrete closed loop.
 //
@@ -233,7 +232,6 @@ fn zoh_matches_series_for_a_stiff_coupled_system() {
 // relative per sample, and the loop's slowest modes are near |z| = 1 so errors neither grow
 // nor die out over a few hundred samples). A shift of the delay by one 1 ms step changes the
 // demands by ~ω·h ≈ 1e-3 relative, which the comparison must (and does) resolve.
-
 
 const DEG: f64 = PI / 180.0;
 
@@ -357,7 +355,7 @@ fn z_simulation_matches_the_discrete_closed_loop() {
             "rigid {rigid}, {z:?}: {} samples, worst relative error {err:.3e} (tolerance {tol:.0e})",
             sim.len()
         );
-        if !(err < tol) {
+        if err.is_nan() || err >= tol {
             failed.push((rigid, z, err));
         }
     }
@@ -411,4 +409,3 @@ fn z_simulation_rejects_delays_off_the_step_grid() {
     let m = sim_error(zopts(0.04, 0.0, 1), true);
     assert!(m.contains("algebraic loop"), "{m}");
 }
-

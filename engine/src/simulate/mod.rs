@@ -283,7 +283,10 @@ pub enum SimError {
 
 fn whole_steps(what: &str, period: f64, dt: f64) -> Result<usize, SimError> {
     let k = (period / dt).round();
-    if !(k >= 1.0) || ((k * dt - period).abs() > 1e-9 * period.max(dt)) {
+    // Negated so that a NaN period is refused too.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    let bad = !(k >= 1.0) || ((k * dt - period).abs() > 1e-9 * period.max(dt));
+    if bad {
         return Err(SimError::Invalid(format!(
             "{what} ({period} s) must be a whole number of integration steps ({dt} s)"
         )));
@@ -303,6 +306,7 @@ struct Jets {
 
 impl Jets {
     /// Starts a PWM period at `t` with the demand `d` (roll, pitch, yaw, Nz).
+    #[allow(clippy::needless_range_loop)] // group × jet tables, indexed alike
     fn sample(&mut self, t: f64, d: &[f64; 4]) {
         let cmds = self.sel.jet_commands(d);
         let mut any = false;
@@ -335,13 +339,13 @@ impl Jets {
     /// Group throttles (jets on / jets in the group) averaged over [t, t + dt].
     fn throttles(&self, t: f64, dt: f64, out: &mut [f64]) {
         let s0 = t - self.period_start;
-        for g in 0..GROUP_COUNT {
+        for (g, out_g) in out.iter_mut().enumerate().take(GROUP_COUNT) {
             let n = jets_in_group(g);
             let on: f64 = self.on_s[g][..n]
                 .iter()
                 .map(|&e| (e - s0).clamp(0.0, dt))
                 .sum();
-            out[g] = on / (dt * n as f64);
+            *out_g = on / (dt * n as f64);
         }
     }
 }
@@ -367,8 +371,8 @@ enum Mode {
     Continuous,
     /// Sampled every this many steps by its own exact discretisation.
     Sampled(usize),
-    /// The z analysis's sampled-data loop.
-    Z(SampledController),
+    /// The z analysis's sampled-data loop (boxed: it carries the controller's matrices).
+    Z(Box<SampledController>),
 }
 
 /// Simulates `scenario` on vehicle `v` with controller `design`.
@@ -610,7 +614,7 @@ pub fn simulate(
 
     let total_states;
     let mode = match (&opts.sampled, sample_steps) {
-        (Some(z), _) => Mode::Z(SampledController::new(&ctrl, design, z, dt)?),
+        (Some(z), _) => Mode::Z(Box::new(SampledController::new(&ctrl, design, z, dt)?)),
         (None, Some(k)) => Mode::Sampled(k),
         (None, None) => Mode::Continuous,
     };
@@ -796,9 +800,7 @@ pub fn simulate(
                     cin[nm + 1] = scenario.mu_cmd_rad.at(t);
                     for (i, di) in d.iter_mut().enumerate() {
                         let mut acc: f64 = (0..nc).map(|j| ctrl.c[(i, j)] * ctl.x_at(j)).sum();
-                        for j in 0..nm {
-                            acc += ctrl.d[(i, j)] * cin[j];
-                        }
+                        acc += (0..nm).map(|j| ctrl.d[(i, j)] * cin[j]).sum::<f64>();
                         acc += dk_r[(i, 0)] * cin[nm] + dk_r[(i, 1)] * cin[nm + 1];
                         *di = acc;
                     }
@@ -918,15 +920,16 @@ pub fn simulate(
                 // The sample reads the input held at its instant. With τ_c = 0 that is the
                 // demand it computes, which the closed paths do not feed through (checked
                 // above), so read first and apply at once; otherwise the input is known.
-                let take_sample = |zc: &mut SampledController, st: &Stepper, outs: &mut OutputMap| {
-                    let y = outs.eval(st);
-                    zc.sample(
-                        k,
-                        &y[..nm],
-                        scenario.alpha_cmd_rad.at(t),
-                        scenario.mu_cmd_rad.at(t),
-                    )
-                };
+                let take_sample =
+                    |zc: &mut SampledController, st: &Stepper, outs: &mut OutputMap| {
+                        let y = outs.eval(st);
+                        zc.sample(
+                            k,
+                            &y[..nm],
+                            scenario.alpha_cmd_rad.at(t),
+                            scenario.mu_cmd_rad.at(t),
+                        )
+                    };
                 if sample && delay0 {
                     set_input(&mut u, &thr, &surf);
                     st.set_u(&u);

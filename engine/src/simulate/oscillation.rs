@@ -100,6 +100,8 @@ pub fn measure(t: &[f64], y: &[f64], from_s: f64, floor: f64) -> Oscillation {
         .map(|(s, v)| v - ym - slope * (s - tm))
         .collect();
     let half1 = half_range(&r1);
+    // Negated so that a NaN range takes the early return too.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if !(half1 > floor) {
         return none(half1.max(0.0), ym);
     }
@@ -137,6 +139,7 @@ pub fn measure(t: &[f64], y: &[f64], from_s: f64, floor: f64) -> Oscillation {
     }
     let tt: Vec<f64> = idx.iter().map(|&k| t[k]).collect();
     let half = half_range(&r);
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if !(half > floor) {
         return none(half.max(0.0), ym);
     }

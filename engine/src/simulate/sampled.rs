@@ -98,7 +98,11 @@ impl SampledController {
         let e_inv = e.partial_piv_lu().inverse();
         let mu_w: Vec<f64> = (0..nc).map(|j| e_inv[(imu, j)]).collect();
         let mu_u: Vec<f64> = (0..ctrl.nu())
-            .map(|j| (0..nc).map(|i| 0.5 * e_inv[(imu, i)] * h[i] * ctrl.b[(i, j)]).sum())
+            .map(|j| {
+                (0..nc)
+                    .map(|i| 0.5 * e_inv[(imu, i)] * h[i] * ctrl.b[(i, j)])
+                    .sum()
+            })
             .collect();
         Ok(SampledController {
             update: Stepper::from_discrete(k.a.as_ref(), k.b.as_ref()),
