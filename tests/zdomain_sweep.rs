@@ -258,3 +258,81 @@ fn bench_compares_z_with_s() {
     let cost = rows[1]["cost_vs_s"].as_f64().unwrap();
     assert!(cost.is_finite() && cost > 0.0, "{cost}");
 }
+
+/// The z-domain DF prediction confirmed in time: `simulate --domain z` (the same sampled loop,
+/// jet modulators tied to the sampling, real jet logic) settles into the pitch cycle the
+/// check predicts in rcs_only — amplitude within 25 %, frequency within 20 %, the tolerances
+/// of the continuous case (measured: 3 % and 8 %; the DF's first-harmonic balance ignores the
+/// cycle's harmonics, which the pulses have plenty of) — and into no oscillation in blended,
+/// where the DF gain margins are 9 dB or more.
+#[test]
+fn simulation_confirms_the_z_domain_limit_cycles() {
+    let a = ok_json(&["analyze", "--domain", "z", "--json"]);
+    let row = |cfg: &str, lp: &str| {
+        a["limit_cycles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["config"] == cfg && c["loop"] == lp)
+            .unwrap()
+            .clone()
+    };
+    let p = row("rcs_only", "pitch_rcs");
+    assert_eq!(p["stable_cycle"], true, "{p}");
+    let (a_df, w_df) = (
+        p["amplitude"].as_f64().unwrap(),
+        p["freq_rad_s"].as_f64().unwrap(),
+    );
+    let osc = |s: &Value, lp: &str| {
+        s["oscillations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|o| o["loop"] == lp)
+            .unwrap()
+            .clone()
+    };
+    let s = ok_json(&[
+        "simulate",
+        "--domain",
+        "z",
+        "--scenario",
+        "limit-cycle",
+        "--config",
+        "rcs_only",
+        "--json",
+    ]);
+    assert_eq!(s["sampled"]["modulators"], "sampling");
+    let o = osc(&s, "pitch_rcs");
+    assert_eq!(o["sustained"], true, "{o}");
+    let (a_sim, w_sim) = (
+        o["amplitude"].as_f64().unwrap(),
+        o["freq_rad_s"].as_f64().unwrap(),
+    );
+    assert!(
+        (a_sim / a_df - 1.0).abs() < 0.25,
+        "amplitude {a_sim} vs DF {a_df}"
+    );
+    assert!((w_sim / w_df - 1.0).abs() < 0.20, "ω {w_sim} vs DF {w_df}");
+
+    for lp in ["roll_rcs", "pitch_rcs", "yaw_rcs"] {
+        let gm = row("blended", lp)["df_gain_margin_db"].as_f64().unwrap();
+        assert!(gm > 8.0, "{lp}: {gm}");
+    }
+    let s = ok_json(&[
+        "simulate",
+        "--domain",
+        "z",
+        "--scenario",
+        "limit-cycle",
+        "--config",
+        "blended",
+        "--json",
+    ]);
+    for lp in ["roll_rcs", "pitch_rcs", "yaw_rcs", "nz_rcs"] {
+        let o = osc(&s, lp);
+        assert_eq!(o["sustained"], false, "{lp}: {o}");
+        assert!(o["amplitude"].as_f64().unwrap() < 1e-4, "{lp}: {o}");
+    }
+    assert_eq!(s["rcs_activity"]["jet_seconds_measured"], 0.0, "{s}");
+}

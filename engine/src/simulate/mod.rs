@@ -28,6 +28,18 @@
 //! the controller is continuous and part of the one linear system. Either way the jet logic
 //! runs at the PWM period, as the describing function assumes.
 //!
+//! With [`SimOptions::sampled`] the loop is the z analysis's sampled-data model
+//! ([`crate::zdomain`]) run in time: the plant without the sensor transport delays (exact
+//! form, filters kept), the controller Tustin-discretised by the same pre-warped steps
+//! ([`crate::zdomain::controller_steps`], [`crate::zdomain::discretise_controller`]) and
+//! sampled every T; its inputs α, β, φ, θ estimates read through `estimate_delay_samples`
+//! extra samples of delay; the seven demands computed at kT reach the plant (surfaces through
+//! KSmix, the RCS through the jet logic) at kT + τ_c and are held until the next arrive, T
+//! later. The step must divide T and the fraction of τ_c (τ_c mod T), so each new demand
+//! lands on a step boundary. The PWMs keep their own period and sample the demand held at the
+//! plant. With the RCS loops open this is linear and the sampled demands are those of
+//! `DiscreteCaseModel::closed_loop` (`engine/tests/simulate.rs` checks it).
+//!
 //! # Commands
 //!
 //! The controller has no command inputs of its own; a command enters as the error the
@@ -39,6 +51,7 @@
 
 pub(crate) mod discrete;
 mod oscillation;
+mod sampled;
 
 pub use discrete::{expm, zoh, OutputMap, Stepper};
 pub use oscillation::{measure, settling_time, Oscillation};
@@ -53,6 +66,8 @@ use crate::describing::{
 };
 use crate::plant::{build_plant, DelayModel, PlantError, PlantOptions};
 use crate::vehicle::Vehicle;
+use crate::zdomain::SampledOptions;
+use sampled::SampledController;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
@@ -168,11 +183,21 @@ pub struct SimOptions {
     pub duration_s: f64,
     /// Integration step; must divide the PWM period (and the control sample period).
     pub dt_s: f64,
-    /// Control sample period (`None`: continuous controller).
+    /// Control sample period (`None`: continuous controller) of the simple sampled controller
+    /// on the continuous plant (Padé sensor delays, no computational delay).
     pub sample_s: Option<f64>,
+    /// The sampled-data loop exactly as the z analysis models it (see the module
+    /// documentation); excludes `sample_s`.
+    pub sampled: Option<SampledOptions>,
+    /// With `sampled`: the jet modulators tied to the sampling — period T, each period
+    /// starting when a sample's demands reach the plant (τ_c after the sample), as the z
+    /// analysis's `modulators = "sampling"` assumes. Otherwise they run free at the vehicle's
+    /// PWM period from t = 0.
+    pub tied_modulators: bool,
     /// Logging interval (a whole number of steps).
     pub log_dt_s: f64,
-    /// Plant options; delays are always Padé states here.
+    /// Plant options; `delays` is ignored: Padé states, or with `sampled` none (the z model's
+    /// computational and estimate delays replace the sensor transport delays).
     pub plant: PlantOptions,
     /// The controller's flex filters.
     pub flex_filters: bool,
@@ -189,6 +214,8 @@ impl SimOptions {
             duration_s,
             dt_s: 1e-3,
             sample_s: None,
+            sampled: None,
+            tied_modulators: false,
             log_dt_s: 0.01,
             plant: PlantOptions::from_vehicle(v),
             flex_filters: true,
@@ -262,7 +289,10 @@ pub enum SimError {
 
 fn whole_steps(what: &str, period: f64, dt: f64) -> Result<usize, SimError> {
     let k = (period / dt).round();
-    if !(k >= 1.0) || ((k * dt - period).abs() > 1e-9 * period.max(dt)) {
+    // Negated so that a NaN period is refused too.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    let bad = !(k >= 1.0) || ((k * dt - period).abs() > 1e-9 * period.max(dt));
+    if bad {
         return Err(SimError::Invalid(format!(
             "{what} ({period} s) must be a whole number of integration steps ({dt} s)"
         )));
@@ -282,6 +312,7 @@ struct Jets {
 
 impl Jets {
     /// Starts a PWM period at `t` with the demand `d` (roll, pitch, yaw, Nz).
+    #[allow(clippy::needless_range_loop)] // group × jet tables, indexed alike
     fn sample(&mut self, t: f64, d: &[f64; 4]) {
         let cmds = self.sel.jet_commands(d);
         let mut any = false;
@@ -314,13 +345,13 @@ impl Jets {
     /// Group throttles (jets on / jets in the group) averaged over [t, t + dt].
     fn throttles(&self, t: f64, dt: f64, out: &mut [f64]) {
         let s0 = t - self.period_start;
-        for g in 0..GROUP_COUNT {
+        for (g, out_g) in out.iter_mut().enumerate().take(GROUP_COUNT) {
             let n = jets_in_group(g);
             let on: f64 = self.on_s[g][..n]
                 .iter()
                 .map(|&e| (e - s0).clamp(0.0, dt))
                 .sum();
-            out[g] = on / (dt * n as f64);
+            *out_g = on / (dt * n as f64);
         }
     }
 }
@@ -340,6 +371,16 @@ impl Log {
     }
 }
 
+/// How the controller runs.
+enum Mode {
+    /// Continuous, part of one linear system with the plant.
+    Continuous,
+    /// Sampled every this many steps by its own exact discretisation.
+    Sampled(usize),
+    /// The z analysis's sampled-data loop (boxed: it carries the controller's matrices).
+    Z(Box<SampledController>),
+}
+
 /// Simulates `scenario` on vehicle `v` with controller `design`.
 pub fn simulate(
     v: &Vehicle,
@@ -354,15 +395,39 @@ pub fn simulate(
             opts.duration_s
         )));
     }
-    let pwm = PulseWidthModulator::new(v.rcs.pwm_period_s, v.rcs.pwm_min_on_time_s)?;
-    let pwm_steps = whole_steps("the PWM period", pwm.period_s, dt)?;
+    if opts.tied_modulators && opts.sampled.is_none() {
+        return Err(SimError::Invalid(
+            "modulators tied to the sampling need the z-domain sampled-data loop".into(),
+        ));
+    }
+    let pwm_period = match &opts.sampled {
+        Some(z) if opts.tied_modulators => z.sample_period_s,
+        _ => v.rcs.pwm_period_s,
+    };
+    let pwm = PulseWidthModulator::new(pwm_period, v.rcs.pwm_min_on_time_s)?;
+    let pwm_what = if opts.tied_modulators {
+        "the sampling period (the period of the modulators tied to it)"
+    } else {
+        "the PWM period"
+    };
+    let pwm_steps = whole_steps(pwm_what, pwm.period_s, dt)?;
     let log_steps = whole_steps("the logging interval", opts.log_dt_s, dt)?;
     let sample_steps = opts
         .sample_s
         .map(|ts| whole_steps("the control sample period", ts, dt))
         .transpose()?;
+    if opts.sample_s.is_some() && opts.sampled.is_some() {
+        return Err(SimError::Invalid(
+            "give either the simple sampled controller (sample_s) or the z-domain sampled-data loop, not both".into(),
+        ));
+    }
     let mut popts = opts.plant.clone();
-    popts.delays = DelayModel::Pade;
+    // The z model has no sensor transport delays: its τ_c and estimate z⁻¹ stand in for them.
+    popts.delays = if opts.sampled.is_some() {
+        DelayModel::Exact
+    } else {
+        DelayModel::Pade
+    };
     let plant = build_plant(v, &popts)?;
     let sel = JetSelection::from_mat(plant.mixing.kjmix.as_ref(), v.rcs.activation_threshold)?;
     for (g, t) in v.thrusters.iter().enumerate() {
@@ -568,8 +633,13 @@ pub fn simulate(
     };
 
     let total_states;
-    match sample_steps {
-        None => {
+    let mode = match (&opts.sampled, sample_steps) {
+        (Some(z), _) => Mode::Z(Box::new(SampledController::new(&ctrl, design, z, dt)?)),
+        (None, Some(k)) => Mode::Sampled(k),
+        (None, None) => Mode::Continuous,
+    };
+    match mode {
+        Mode::Continuous => {
             // One linear system: [x; μ_true; xc] driven by w = [throttles, gust, α_c, μ_c].
             let nw = nj + 3;
             let e = Mat::from_fn(nu, nw, |i, j| {
@@ -706,7 +776,7 @@ pub fn simulate(
                 st.step();
             }
         }
-        Some(ts_steps) => {
+        Mode::Sampled(ts_steps) => {
             let ts = ts_steps as f64 * dt;
             let mut st = Stepper::new(a_p.as_ref(), b_p.as_ref(), dt);
             let nl = plant_logs.len();
@@ -750,9 +820,7 @@ pub fn simulate(
                     cin[nm + 1] = scenario.mu_cmd_rad.at(t);
                     for (i, di) in d.iter_mut().enumerate() {
                         let mut acc: f64 = (0..nc).map(|j| ctrl.c[(i, j)] * ctl.x_at(j)).sum();
-                        for j in 0..nm {
-                            acc += ctrl.d[(i, j)] * cin[j];
-                        }
+                        acc += (0..nm).map(|j| ctrl.d[(i, j)] * cin[j]).sum::<f64>();
                         acc += dk_r[(i, 0)] * cin[nm] + dk_r[(i, 1)] * cin[nm + 1];
                         *di = acc;
                     }
@@ -784,6 +852,147 @@ pub fn simulate(
                         mu_t,
                         ctl.x_at(imu),
                         &d,
+                        &surf,
+                        &levels,
+                    );
+                    jet_acc.iter_mut().for_each(|a| *a = 0.0);
+                    acc_steps = 0;
+                }
+                if k == steps {
+                    break;
+                }
+                for g in 0..nj {
+                    jet_acc[g] += thr[g];
+                }
+                acc_steps += 1;
+                st.step();
+            }
+        }
+        Mode::Z(mut zc) => {
+            let ts_steps = zc.sample_steps;
+            let delay0 = zc.delay_steps == 0;
+            let mut st = Stepper::new(a_p.as_ref(), b_p.as_ref(), dt);
+            let nl = plant_logs.len();
+            let nm = rows.len();
+            // With τ_c = 0 the demand computed from a sample reaches the plant at that very
+            // instant: a direct feedthrough from a closed path back to a measured signal
+            // would be an algebraic loop (through the jet logic too). The full model has none;
+            // the rigid model's accel_z has one (surfaces and jets act on Nz directly).
+            if delay0 {
+                let mut worst: f64 = 0.0;
+                for i in 0..nm {
+                    if rcs_closed {
+                        for j in 0..nj {
+                            worst = worst.max(dm[(i, j)].abs());
+                        }
+                    }
+                    for j in 0..7 {
+                        let via: f64 = (0..nu).map(|q| dm[(i, q)] * ms[(q, j)]).sum();
+                        worst = worst.max(via.abs());
+                    }
+                }
+                if worst > 1e-9 {
+                    return Err(SimError::Invalid(format!(
+                        "a computational delay of 0 s with this plant's direct feedthrough (up to {worst:.3} from a closed loop's input to a measured signal) is an algebraic loop the sampled controller cannot compute; give a delay of at least one integration step ({dt} s)"
+                    )));
+                }
+            }
+            // Outputs over [x; u]: measured signals, then logged ones.
+            let om = Mat::from_fn(nm + nl, nx + nu, |i, j| {
+                let r = if i < nm {
+                    rows[i]
+                } else {
+                    plant_logs[i - nm].0
+                };
+                if j < n {
+                    p.c[(r, j)]
+                } else if j < nx {
+                    0.0
+                } else {
+                    p.d[(r, j - nx)]
+                }
+            });
+            let mut outs = OutputMap::new(om);
+            init(&mut |i, x| st.set_x(i, x))?;
+            total_states = nx + zc.states();
+            let mut u = vec![0.0; nu];
+            // `computed`: the controller's latest demands; `applied`: those at the plant.
+            let mut computed = [0.0; 7];
+            let mut applied = [0.0; 7];
+            let mut surf = vec![0.0; ns];
+            let set_surf = |surf: &mut [f64], v: &[f64; 7]| {
+                for (s, cmd) in surf.iter_mut().enumerate() {
+                    *cmd = (4..7).map(|j| ms[(nj + s, j)] * v[j]).sum();
+                }
+            };
+            for k in 0..=steps {
+                let t = k as f64 * dt;
+                let sample = k % ts_steps == 0;
+                let mut arrived = false;
+                if let Some(v) = zc.arrived(k) {
+                    applied = v;
+                    set_surf(&mut surf, &applied);
+                    arrived = true;
+                }
+                let set_input = |u: &mut Vec<f64>, thr: &[f64], surf: &[f64]| {
+                    u[..nj].copy_from_slice(thr);
+                    u[nj..nj + ns].copy_from_slice(surf);
+                    u[u_gust] = scenario.gust_ft_s.at(t + 0.5 * dt);
+                };
+                // The sample reads the input held at its instant. With τ_c = 0 that is the
+                // demand it computes, which the closed paths do not feed through (checked
+                // above), so read first and apply at once; otherwise the input is known.
+                let take_sample =
+                    |zc: &mut SampledController, st: &Stepper, outs: &mut OutputMap| {
+                        let y = outs.eval(st);
+                        zc.sample(
+                            k,
+                            &y[..nm],
+                            scenario.alpha_cmd_rad.at(t),
+                            scenario.mu_cmd_rad.at(t),
+                        )
+                    };
+                if sample && delay0 {
+                    set_input(&mut u, &thr, &surf);
+                    st.set_u(&u);
+                    computed = take_sample(&mut zc, &st, &mut outs);
+                    if let Some(v) = zc.arrived(k) {
+                        applied = v;
+                        set_surf(&mut surf, &applied);
+                        arrived = true;
+                    }
+                }
+                // The PWMs sample the demand held at the plant at their period starts: when it
+                // arrives (tied to the sampling; the first period starts at t = 0), or at their
+                // own period.
+                let period_start = if opts.tied_modulators {
+                    arrived || k == 0
+                } else {
+                    k % pwm_steps == 0
+                };
+                if period_start && rcs_closed {
+                    jets.sample(t, &[applied[0], applied[1], applied[2], applied[3]]);
+                }
+                if rcs_closed {
+                    jets.throttles(t, dt, &mut thr);
+                }
+                set_input(&mut u, &thr, &surf);
+                st.set_u(&u);
+                if sample && !delay0 {
+                    computed = take_sample(&mut zc, &st, &mut outs);
+                }
+                if k % log_steps == 0 {
+                    let levels = jet_levels(&thr, &jet_acc, acc_steps);
+                    let mu_t = st.x_at(n);
+                    let y = outs.eval(&st).to_vec();
+                    emit(
+                        &mut log,
+                        &mut row,
+                        t,
+                        &y[nm..],
+                        mu_t,
+                        zc.mu(),
+                        &computed,
                         &surf,
                         &levels,
                     );
