@@ -104,6 +104,7 @@ fn fresh_run_on(
         batch_size: 256,
         threads,
         gpu,
+        storage: disperse_reports::storage::disk(),
     }
 }
 

@@ -186,6 +186,7 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
         batch_size: args.batch_size,
         threads: args.threads,
         gpu,
+        storage: disperse_reports::storage::disk(),
     };
     let progress = Report::new();
     let report = run(&sweep, &opts, &STOP, &progress)?;

@@ -583,7 +583,7 @@ fn an_unknown_schema_version_is_unusable_input() {
         .unwrap()
         .replace("\"schema_version\": 2", "\"schema_version\": 99");
     fs::write(&m_path, text).unwrap();
-    assert_unusable(&out, "schema version 1, found 99");
+    assert_unusable(&out, "schema version 2, found 99");
 }
 
 #[test]

@@ -1,5 +1,6 @@
 //! Everything disperse writes for other tools to read: model exports (JSON, NPZ), the Parquet
-//! results dataset of a sweep (schema, writer, reader; `reports/SCHEMA.md`) and SVG plots.
+//! results dataset of a sweep (schema, writer, reader; `reports/SCHEMA.md`; the file operations
+//! behind a trait with a fault-injecting implementation, `storage`) and SVG plots.
 
 pub mod dataset;
 pub mod export;
@@ -8,5 +9,6 @@ pub mod manifest;
 pub mod plots;
 pub mod report;
 pub mod results;
+pub mod storage;
 pub mod summary;
 pub mod timeseries;

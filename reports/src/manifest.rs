@@ -7,7 +7,7 @@
 //! file. The directory is the dataset: every table is `OUT/TABLE/*.parquet`.
 
 use std::fs;
-use std::io::{self, Write};
+use std::io;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -154,9 +154,19 @@ pub fn read(path: &Path) -> io::Result<Manifest> {
     Ok(m)
 }
 
-/// Writes a manifest atomically, streamed (a manifest grows with the number of parts).
+/// Writes a manifest atomically on the real disk, streamed (a manifest grows with the number
+/// of parts).
 pub fn write(path: &Path, m: &Manifest) -> io::Result<()> {
-    crate::results::write_atomic_with(path, |f| {
+    write_with(&crate::storage::Disk, path, m)
+}
+
+/// [`write`] through `storage`.
+pub fn write_with(
+    storage: &dyn crate::storage::Storage,
+    path: &Path,
+    m: &Manifest,
+) -> io::Result<()> {
+    crate::storage::write_atomic_with(storage, path, |f| {
         serde_json::to_writer_pretty(&mut *f, m).map_err(io::Error::other)?;
         f.write_all(b"\n")
     })

@@ -13,9 +13,9 @@
 //! A part is written under a temporary name, fsync'd, renamed into place and the directory
 //! fsync'd, so a reader never sees a half-written file.
 
-use std::fs::{self, File};
-use std::io::{self, Read, Write};
-use std::path::{Path, PathBuf};
+use std::fs::File;
+use std::io::{self, Read};
+use std::path::Path;
 use std::sync::Arc;
 
 use arrow_array::{
@@ -31,6 +31,8 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use sha2::{Digest, Sha256};
+
+use crate::storage::{Disk, Storage};
 
 /// Version of the table layout below.
 pub const SCHEMA_VERSION: u32 = 2;
@@ -479,13 +481,21 @@ pub fn encode_parquet(batch: &RecordBatch, metadata: &[(String, String)]) -> io:
     w.into_inner().map_err(io::Error::other)
 }
 
-/// Writes `batch` to `dir/rel` atomically (see [`write_atomic`]) and describes the part.
-pub fn write_parquet_atomic(dir: &Path, rel: &str, batch: &RecordBatch) -> io::Result<PartFile> {
+/// Writes `batch` to `dir/rel` atomically through `storage` (see
+/// [`crate::storage::write_atomic_with`]) and describes the part.
+pub fn write_parquet_atomic(
+    storage: &dyn Storage,
+    dir: &Path,
+    rel: &str,
+    batch: &RecordBatch,
+) -> io::Result<PartFile> {
     let path = dir.join(rel);
     let parent = path.parent().expect("part paths have a directory");
-    fs::create_dir_all(parent)?;
+    storage
+        .create_dir_all(parent)
+        .map_err(|e| io::Error::new(e.kind(), format!("creating {}: {e}", parent.display())))?;
     let bytes = encode_parquet(batch, &[])?;
-    write_atomic(&path, &bytes)?;
+    crate::storage::write_atomic_with(storage, &path, |w| w.write_all(&bytes))?;
     Ok(PartFile {
         table: rel.split('/').next().unwrap_or_default().to_owned(),
         path: rel.to_owned(),
@@ -495,59 +505,10 @@ pub fn write_parquet_atomic(dir: &Path, rel: &str, batch: &RecordBatch) -> io::R
     })
 }
 
-/// Writes `text` to `path` atomically (temporary name, fsync, rename, fsync of the directory).
+/// Writes `text` to `path` atomically on the real disk (temporary name, fsync, rename, fsync
+/// of the directory).
 pub fn write_atomic(path: &Path, text: &[u8]) -> io::Result<()> {
-    write_atomic_with(path, |f| f.write_all(text))
-}
-
-/// As [`write_atomic`], with the content streamed by `write` (nothing held in memory).
-pub fn write_atomic_with(
-    path: &Path,
-    write: impl FnOnce(&mut io::BufWriter<File>) -> io::Result<()>,
-) -> io::Result<()> {
-    let tmp = tmp_name(path);
-    let write = || -> io::Result<()> {
-        let mut f = io::BufWriter::new(File::create(&tmp)?);
-        write(&mut f)?;
-        f.into_inner().map_err(|e| e.into_error())?.sync_all()
-    };
-    if let Err(e) = write() {
-        let _ = fs::remove_file(&tmp);
-        return Err(io::Error::new(
-            e.kind(),
-            format!("writing {}: {e}", tmp.display()),
-        ));
-    }
-    fs::rename(&tmp, path)
-        .map_err(|e| io::Error::new(e.kind(), format!("renaming to {}: {e}", path.display())))?;
-    if let Some(parent) = path.parent() {
-        sync_dir(parent)?;
-    }
-    Ok(())
-}
-
-/// `NAME.tmp-PID` next to `path`: never matched by `*.parquet`, unique per process.
-fn tmp_name(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(format!(".tmp-{}", std::process::id()));
-    path.with_file_name(name)
-}
-
-fn sync_dir(dir: &Path) -> io::Result<()> {
-    // Makes the rename durable. Opening a directory for fsync works on Unix; elsewhere the
-    // rename is as durable as the platform makes it.
-    #[cfg(unix)]
-    {
-        let d = if dir.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            dir
-        };
-        File::open(d)?.sync_all()?;
-    }
-    #[cfg(not(unix))]
-    let _ = dir;
-    Ok(())
+    crate::storage::write_atomic_with(&Disk, path, |w| w.write_all(text))
 }
 
 /// Size and SHA-256 (hex) of a file.

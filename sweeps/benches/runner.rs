@@ -54,7 +54,13 @@ fn runner(c: &mut Criterion) {
     g.bench_function("parquet_parts_64_cases", |b| {
         b.iter(|| {
             for (table, rb) in record_batches(&params, "s", &records) {
-                write_parquet_atomic(&dir, &format!("{table}/part.parquet"), &rb).unwrap();
+                write_parquet_atomic(
+                    &disperse_reports::storage::Disk,
+                    &dir,
+                    &format!("{table}/part.parquet"),
+                    &rb,
+                )
+                .unwrap();
             }
         })
     });
@@ -78,6 +84,7 @@ fn runner(c: &mut Criterion) {
                 batch_size: 16,
                 threads: None,
                 gpu: None,
+                storage: disperse_reports::storage::disk(),
             };
             run(&sweep, &opts, &AtomicBool::new(false), &Silent).unwrap()
         })

@@ -202,6 +202,9 @@ pub struct RunOptions {
     /// Evaluate the frequency responses on this GPU (`None`: on the CPU, fused with the
     /// rest of each case's analysis).
     pub gpu: Option<Arc<disperse_kernels::GpuBackend>>,
+    /// Where the parts and the manifest are written ([`disperse_reports::storage::disk`];
+    /// tests inject faults with a `FaultyDisk`).
+    pub storage: Arc<dyn disperse_reports::storage::Storage>,
 }
 
 /// What the runner reports as it goes.
@@ -750,7 +753,7 @@ pub fn run(
     m.cases_done = m.parts.iter().map(|p| p.cases).sum();
     m.cases_failed = m.parts.iter().map(|p| p.failed).sum();
     let manifest_path = manifest::manifest_path(&opts.out, opts.shard);
-    manifest::write(&manifest_path, &m)?;
+    manifest::write_with(&*opts.storage, &manifest_path, &m)?;
 
     let batch = m.batch_size;
     let planned = m.cases_planned;
@@ -770,6 +773,7 @@ pub fn run(
         None
     };
     let params = sweep.param_names();
+    let storage = opts.storage.clone();
     let domain = sweep.spec.analysis.domain.name();
     let shard = opts.shard;
     let total = sweep.plan.cases();
@@ -792,7 +796,7 @@ pub fn run(
                     let mut files = Vec::with_capacity(results::TABLES.len());
                     for (table, rb) in results::record_batches(&params, domain, &records) {
                         let rel = manifest::part_path(&table, shard, b);
-                        files.push(results::write_parquet_atomic(&out, &rel, &rb)?);
+                        files.push(results::write_parquet_atomic(&*storage, &out, &rel, &rb)?);
                     }
                     Ok(files)
                 })();
@@ -826,7 +830,7 @@ pub fn run(
                 m.timings.updated_unix_s = now_unix();
                 let t1 = Instant::now();
                 if let Err(e) = same_directory(&out, identity)
-                    .and_then(|()| manifest::write(&manifest_path, &m))
+                    .and_then(|()| manifest::write_with(&*opts.storage, &manifest_path, &m))
                 {
                     writer_failed.store(true, Ordering::SeqCst);
                     return Err(e);
@@ -884,7 +888,7 @@ pub fn run(
         // What the writer finished stays listed; the manifest says where the run stopped.
         m.status = "interrupted".to_owned();
         m.timings.updated_unix_s = now_unix();
-        manifest::write(&manifest_path, &m)?;
+        manifest::write_with(&*opts.storage, &manifest_path, &m)?;
         return Err(e);
     }
     let interrupted = m.cases_done < m.cases_planned;
@@ -895,7 +899,7 @@ pub fn run(
     }
     .to_owned();
     m.timings.updated_unix_s = now_unix();
-    manifest::write(&manifest_path, &m)?;
+    manifest::write_with(&*opts.storage, &manifest_path, &m)?;
     progress.finish();
     Ok(RunReport {
         manifest_path,

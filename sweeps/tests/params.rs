@@ -76,7 +76,12 @@ fn every_path_round_trips() {
             continue; // relative, tested below
         }
         let mut v = v0.clone();
-        let x = nominal(&v, p).unwrap() * 1.37 + 0.011;
+        let x = if p == "sampling.estimate_delay_samples" {
+            // A whole number of samples (a fraction is refused: below).
+            nominal(&v, p).unwrap() + 2.0
+        } else {
+            nominal(&v, p).unwrap() * 1.37 + 0.011
+        };
         apply(&mut v, p, x).unwrap();
         let back = nominal(&v, p).unwrap();
         assert!((back - x).abs() <= 1e-14 * x.abs(), "{p}: {back} vs {x}");
@@ -86,6 +91,19 @@ fn every_path_round_trips() {
         let restored = nominal(&v, p).unwrap();
         assert!((restored - nominal(&v0, p).unwrap()).abs() <= 1e-14 * restored.abs());
     }
+}
+
+#[test]
+fn sample_counts_must_be_whole() {
+    let mut v = shuttle();
+    for bad in [1.5, -1.0, 51.0] {
+        let e = apply(&mut v, "sampling.estimate_delay_samples", bad).unwrap_err();
+        assert!(e.message.contains("whole number of samples"), "{bad}: {e}");
+    }
+    apply(&mut v, "sampling.estimate_delay_samples", 3.0).unwrap();
+    assert_eq!(v.sampling.estimate_delay_samples, 3);
+    apply(&mut v, "sampling.period_s", 0.025).unwrap();
+    assert_eq!(v.sampling.period_s, 0.025);
 }
 
 #[test]
