@@ -142,6 +142,36 @@ impl Progress for Report {
     }
 }
 
+/// The results storage: the disk, or — for the kill tests (`tests/sweep_cli.rs`) only — the
+/// disk with a SIGKILL at an exact file operation, `DISPERSE_STORAGE_FAULT=sigkill:OP:N`
+/// (OP one of create, write, sync, rename, sync-dir; N counts from 0).
+fn storage_for_tests() -> Result<std::sync::Arc<dyn disperse_reports::storage::Storage>> {
+    use disperse_reports::storage::{Fault, FaultyDisk, Op, Trigger};
+    let Ok(spec) = std::env::var("DISPERSE_STORAGE_FAULT") else {
+        return Ok(disperse_reports::storage::disk());
+    };
+    let parsed = spec
+        .strip_prefix("sigkill:")
+        .and_then(|r| r.split_once(':'))
+        .and_then(|(op, n)| Some((Op::from_name(op)?, n.parse::<u64>().ok()?)));
+    let Some((op, nth)) = parsed else {
+        anyhow::bail!("DISPERSE_STORAGE_FAULT: expected sigkill:OP:N (OP create, write, sync, rename or sync-dir), found `{spec}`");
+    };
+    fn kill() {
+        #[cfg(unix)]
+        unsafe {
+            libc::kill(libc::getpid(), libc::SIGKILL);
+        }
+        std::process::abort();
+    }
+    let trigger = Trigger {
+        op: Some(op),
+        nth,
+        fault: Fault::Call(kill),
+    };
+    Ok(std::sync::Arc::new(FaultyDisk::new(trigger, 0)))
+}
+
 pub fn sweep(args: &SweepArgs) -> Result<()> {
     // First of all: a signal from here on stops the run cleanly (reading the spec and probing
     // for a GPU take a moment, and a run stopped before its first batch is still resumable).
@@ -186,7 +216,7 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
         batch_size: args.batch_size,
         threads: args.threads,
         gpu,
-        storage: disperse_reports::storage::disk(),
+        storage: storage_for_tests()?,
     };
     let progress = Report::new();
     let report = run(&sweep, &opts, &STOP, &progress)?;

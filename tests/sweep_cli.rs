@@ -691,3 +691,60 @@ fn manifest_done(out: &Path) -> u64 {
         .and_then(|m| m["cases_done"].as_u64())
         .unwrap_or(0)
 }
+
+/// SIGKILL at exact file operations (`DISPERSE_STORAGE_FAULT=sigkill:OP:N`, a test hook of the
+/// CLI): just before every rename (a part or a manifest complete under its temporary name) and
+/// just after it, before the directory is synced and before the manifest lists the part. Each
+/// killed run is resumed; the dataset equals an uninterrupted run.
+#[test]
+fn sigkill_before_and_after_every_rename_loses_and_duplicates_nothing() {
+    let dir = scratch("sweep-targeted-kills");
+    let spec = write_spec(&dir, "spec.toml", &SPEC.replace("cases = 45", "cases = 10"));
+    let reference = dir.join("reference");
+    sweep_ok(&[
+        "sweep",
+        &spec,
+        "--out",
+        path_str(&reference),
+        "--batch-size",
+        "5",
+    ]);
+    let expected = dataset(&reference);
+    // 2 batches: the first manifest, 5 parts and a manifest per batch, the final manifest.
+    let renames = 1 + 2 * 6 + 1;
+    let mut killed = 0;
+    for op in ["rename", "sync-dir"] {
+        for k in 0..renames {
+            let out = dir.join(format!("{op}-{k}"));
+            let o = Command::new(env!("CARGO_BIN_EXE_disperse"))
+                .args(["sweep", &spec, "--out", path_str(&out), "--batch-size", "5"])
+                .env("DISPERSE_STORAGE_FAULT", format!("sigkill:{op}:{k}"))
+                .output()
+                .unwrap();
+            use std::os::unix::process::ExitStatusExt;
+            assert_eq!(
+                o.status.signal(),
+                Some(libc::SIGKILL),
+                "{op} {k}: {:?} {}",
+                o.status,
+                String::from_utf8_lossy(&o.stderr)
+            );
+            killed += 1;
+            sweep_ok(&["sweep", &spec, "--out", path_str(&out), "--resume"]);
+            assert_eq!(dataset(&out), expected, "killed at {op} {k}");
+        }
+    }
+    // One past the last rename: the hook never fires and the run completes.
+    let out = dir.join("past-the-end");
+    let o = Command::new(env!("CARGO_BIN_EXE_disperse"))
+        .args(["sweep", &spec, "--out", path_str(&out), "--batch-size", "5"])
+        .env(
+            "DISPERSE_STORAGE_FAULT",
+            format!("sigkill:rename:{renames}"),
+        )
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(dataset(&out), expected);
+    assert_eq!(killed, 28);
+}

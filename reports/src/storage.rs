@@ -161,7 +161,7 @@ pub enum Op {
 }
 
 /// What [`FaultyDisk`] does at its trigger.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy)]
 pub enum Fault {
     /// Fails the operation with this error kind (`Other` is reported as an I/O error,
     /// `StorageFull` as "No space left on device", `ReadOnlyFilesystem` as read-only); later
@@ -170,10 +170,13 @@ pub enum Fault {
     /// Fails this and every later operation, as if the machine lost power here: on disk,
     /// unsynced writes are garbled or cut short and undurable renames are undone.
     PowerLoss,
+    /// Calls this instead of the operation (the CLI's test hook sends itself SIGKILL: the
+    /// process dies between two file operations, with the page cache intact).
+    Call(fn()),
 }
 
 /// When [`FaultyDisk`] triggers: the `nth` (0-based) operation of kind `op`, or of any kind.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy)]
 pub struct Trigger {
     pub op: Option<Op>,
     pub nth: u64,
@@ -208,6 +211,20 @@ fn simulated(kind: io::ErrorKind, what: &str) -> io::Error {
         _ => format!("input/output error (injected at {what})"),
     };
     io::Error::new(kind, text)
+}
+
+impl Op {
+    /// `create`, `write`, `sync`, `rename`, `sync-dir`.
+    pub fn from_name(name: &str) -> Option<Op> {
+        Some(match name {
+            "create" => Op::Create,
+            "write" => Op::Write,
+            "sync" => Op::Sync,
+            "rename" => Op::Rename,
+            "sync-dir" => Op::SyncDir,
+            _ => return None,
+        })
+    }
 }
 
 impl FaultyDisk {
@@ -267,6 +284,14 @@ impl FaultyDisk {
         s.triggered = true;
         match t.fault {
             Fault::Fail(kind) => Err(simulated(kind, &format!("{op:?} {}", path.display()))),
+            Fault::Call(f) => {
+                drop(s);
+                f();
+                Err(io::Error::other(format!(
+                    "fault hook at {op:?} {}",
+                    path.display()
+                )))
+            }
             Fault::PowerLoss => {
                 s.crashed = true;
                 lose_undurable(&mut s);
