@@ -417,7 +417,7 @@ pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
 }
 
 /// [`loop_at_a_time`] of loop `i` with the loops `s` (distinct, not `i`) closed.
-pub(crate) fn schur_loop(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
+pub fn schur_loop(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
     let k = s.len();
     if k == 0 {
         return l[i][i];
@@ -671,6 +671,7 @@ fn finish_case(
     if let Some(df) = df {
         // N at the scan nodes, per axis, shared by both configurations.
         let mut scans: [Option<Option<Vec<c64>>>; 4] = [None, None, None, None];
+        let knots = crate::limitcycle::spline_knots(df, grid)?;
         for cfg in [Config::RcsOnly, Config::Blended] {
             let closed = cfg.loops();
             for &lp in closed.iter().filter(|l| l.is_rcs()) {
@@ -685,7 +686,15 @@ fn finish_case(
                     scans[axis] = Some(crate::limitcycle::scan_values(df, axis)?);
                 }
                 let scan = scans[axis].as_ref().and_then(|s| s.as_deref());
-                let result = crate::limitcycle::check_loop_with_scan(df, axis, scan, &mut f)?;
+                // The search runs on a spline of L through the grid (known from the margins)
+                // and the scan frequencies, and is polished on the exact L.
+                let knots: Vec<(f64, c64)> = knots.iter().map(|&w| (w, f(w))).collect();
+                let result = match crate::limitcycle::LogSpline::new(knots) {
+                    Some(spline) => {
+                        crate::limitcycle::check_loop_polished(df, axis, scan, &mut f, &spline)?
+                    }
+                    None => crate::limitcycle::check_loop_with_scan(df, axis, scan, &mut f)?,
+                };
                 limit_cycles.push(LimitCycleRow {
                     config: cfg,
                     lp,

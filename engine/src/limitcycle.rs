@@ -12,9 +12,9 @@
 use faer::c64;
 
 use crate::describing::{
-    find_limit_cycles, find_limit_cycles_with_scan, jets_in_group, log_spaced, scan_nodes,
-    DescribingError, DfTable, JetModel, LimitCycleOptions, LimitCycleResult, PeriodicDfOptions,
-    PulseWidthModulator, QuadratureOptions, RcsAxis,
+    find_limit_cycles, find_limit_cycles_polished, find_limit_cycles_with_scan, jets_in_group,
+    log_spaced, scan_nodes, DescribingError, DfTable, JetModel, LimitCycleOptions,
+    LimitCycleResult, PeriodicDfOptions, PulseWidthModulator, QuadratureOptions, RcsAxis,
 };
 use crate::plant::Mixing;
 use crate::vehicle::RcsLogic;
@@ -250,6 +250,101 @@ pub fn scan_values(df: &RcsDescribing, axis: usize) -> Result<Option<Vec<c64>>, 
     };
     let (amplitudes, freqs) = scan_nodes(&scan_options(df))?;
     Ok(Some(table.interpolate_grid(&amplitudes, &freqs)))
+}
+
+/// A natural cubic spline of a complex function of ω in ln ω (real and imaginary parts
+/// separately): the cheap stand-in for a loop's L(jω) between the frequencies where it is
+/// known exactly, for [`check_loop_polished`]'s search.
+#[derive(Debug, Clone)]
+pub struct LogSpline {
+    x: Vec<f64>,
+    y: Vec<c64>,
+    /// Second derivatives at the knots.
+    m: Vec<c64>,
+}
+
+impl LogSpline {
+    /// Through `(ω, value)` points (any order; duplicate frequencies keep the first); `None`
+    /// with fewer than 3 distinct finite points.
+    pub fn new(mut points: Vec<(f64, c64)>) -> Option<LogSpline> {
+        points.retain(|(w, v)| *w > 0.0 && w.is_finite() && v.re.is_finite() && v.im.is_finite());
+        points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        points.dedup_by(|b, a| b.0 == a.0);
+        let n = points.len();
+        if n < 3 {
+            return None;
+        }
+        let x: Vec<f64> = points.iter().map(|p| p.0.ln()).collect();
+        let y: Vec<c64> = points.iter().map(|p| p.1).collect();
+        // Tridiagonal system for the second derivatives (natural ends: m = 0), Thomas' algorithm.
+        let mut m = vec![c64::new(0.0, 0.0); n];
+        let mut c_prime = vec![0.0; n];
+        let mut d_prime = vec![c64::new(0.0, 0.0); n];
+        for i in 1..n - 1 {
+            let h0 = x[i] - x[i - 1];
+            let h1 = x[i + 1] - x[i];
+            let a = h0 / 6.0;
+            let b = (h0 + h1) / 3.0;
+            let c = h1 / 6.0;
+            let d = (y[i + 1] - y[i]) / h1 - (y[i] - y[i - 1]) / h0;
+            let denom = b - a * c_prime[i - 1];
+            c_prime[i] = c / denom;
+            d_prime[i] = (d - d_prime[i - 1] * a) / denom;
+        }
+        for i in (1..n - 1).rev() {
+            m[i] = d_prime[i] - m[i + 1] * c_prime[i];
+        }
+        Some(LogSpline { x, y, m })
+    }
+
+    /// The spline at ω (clamped to the knots' range).
+    pub fn eval(&self, w: f64) -> c64 {
+        let n = self.x.len();
+        let t = w.ln().clamp(self.x[0], self.x[n - 1]);
+        let k = self.x.partition_point(|&x| x <= t).clamp(1, n - 1);
+        let (x0, x1) = (self.x[k - 1], self.x[k]);
+        let h = x1 - x0;
+        let (a, b) = ((x1 - t) / h, (t - x0) / h);
+        self.y[k - 1] * a
+            + self.y[k] * b
+            + (self.m[k - 1] * (a * a * a - a) + self.m[k] * (b * b * b - b)) * (h * h / 6.0)
+    }
+}
+
+/// [`check_loop_with_scan`] searched on `approx` (a [`LogSpline`] of the loop's L through
+/// the frequencies where it is known) and polished on the exact `l`
+/// ([`find_limit_cycles_polished`]): the same cycles and margins to the polish's precision,
+/// for a few dozen exact evaluations of L instead of about a thousand.
+pub fn check_loop_polished(
+    df: &RcsDescribing,
+    axis: usize,
+    scan: Option<&[c64]>,
+    l: &mut dyn FnMut(f64) -> c64,
+    approx: &LogSpline,
+) -> Result<LimitCycleResult, DescribingError> {
+    match (&df.tables[axis], scan) {
+        (Some(table), Some(scan)) => find_limit_cycles_polished(
+            |w| l(w),
+            |w| approx.eval(w),
+            |a, w| table.interpolate(a, w),
+            scan,
+            &scan_options(df),
+        ),
+        _ => check_loop(df, axis, l),
+    }
+}
+
+/// The knots of a loop's [`LogSpline`]: the analysis grid within the describing-function
+/// band (and two points beyond each end) and the scan frequencies.
+pub fn spline_knots(df: &RcsDescribing, grid: &[f64]) -> Result<Vec<f64>, DescribingError> {
+    let (lo, hi) = df.freq_range_rad_s;
+    let first = grid.partition_point(|&w| w < lo).saturating_sub(2);
+    let last = (grid.partition_point(|&w| w <= hi) + 2).min(grid.len());
+    let mut knots: Vec<f64> = grid[first..last].to_vec();
+    knots.extend(scan_nodes(&scan_options(df))?.1);
+    knots.sort_by(f64::total_cmp);
+    knots.dedup();
+    Ok(knots)
 }
 
 /// [`check_loop`] with N at the scan nodes from [`scan_values`] (same result).

@@ -1040,6 +1040,7 @@ pub fn analyze_case_z_with_df(
     if let Some(df) = df {
         let df = df.below(0.95 * w_nyq);
         let mut scans: [Option<Option<Vec<c64>>>; 4] = [None, None, None, None];
+        let knots = crate::limitcycle::spline_knots(&df, &grid)?;
         for cfg in [Config::RcsOnly, Config::Blended] {
             let closed = cfg.loops();
             for &lp in closed.iter().filter(|l| l.is_rcs()) {
@@ -1064,7 +1065,14 @@ pub fn analyze_case_z_with_df(
                     scans[axis] = Some(crate::limitcycle::scan_values(&df, axis)?);
                 }
                 let scan = scans[axis].as_ref().and_then(|s| s.as_deref());
-                let result = crate::limitcycle::check_loop_with_scan(&df, axis, scan, &mut f)?;
+                // Searched on a spline of L through the grid, polished on the exact L.
+                let knots: Vec<(f64, c64)> = knots.iter().map(|&w| (w, f(w))).collect();
+                let result = match crate::limitcycle::LogSpline::new(knots) {
+                    Some(spline) => {
+                        crate::limitcycle::check_loop_polished(&df, axis, scan, &mut f, &spline)?
+                    }
+                    None => crate::limitcycle::check_loop_with_scan(&df, axis, scan, &mut f)?,
+                };
                 limit_cycles.push(LimitCycleRow {
                     config: cfg,
                     lp,

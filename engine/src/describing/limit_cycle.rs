@@ -240,6 +240,130 @@ where
     })
 }
 
+/// The cycles of Newton roots, by amplitude.
+fn cycles_of(roots: Vec<(Point, [c64; 2])>) -> Vec<LimitCycle> {
+    let mut cycles: Vec<LimitCycle> = roots
+        .into_iter()
+        .map(|(x, jac)| {
+            // Loeb determinant in (ln a, ln ω); same sign as in (a, ω).
+            let loeb = jac[0].re * jac[1].im - jac[1].re * jac[0].im;
+            LimitCycle {
+                amplitude: x[0].exp(),
+                freq_rad_s: x[1].exp(),
+                stable_cycle: loeb > 0.0,
+            }
+        })
+        .collect();
+    cycles.sort_by(|a, b| a.amplitude.total_cmp(&b.amplitude));
+    cycles
+}
+
+/// [`find_limit_cycles_with_scan`] at a fraction of the evaluations of the exact `L`: the
+/// search (Newton from every start, the margin curves followed and minimised) runs on
+/// `approx`, a cheap interpolant of `L`, and its results are polished on `exact` — each root
+/// by Newton on the exact `1 + L·N` (so its residual, and the Loeb classification from the
+/// exact Jacobian, are those of the exact search), each margin's minimiser projected onto the
+/// exact curve (the value is stationary there, so the error is second order in the
+/// interpolant's). The scan nodes use `exact` (their frequencies are evaluated once and
+/// shared by every loop of a case), so the starts and crossings are the exact search's.
+/// Where a polish fails, or starts exist but the approximate search finds no root, that part
+/// falls back to the exact search.
+pub fn find_limit_cycles_polished<L, A, N>(
+    mut exact: L,
+    approx: A,
+    df: N,
+    scan_df: &[c64],
+    options: &LimitCycleOptions,
+) -> Result<LimitCycleResult, DescribingError>
+where
+    L: FnMut(f64) -> c64,
+    A: FnMut(f64) -> c64,
+    N: Fn(f64, f64) -> c64,
+{
+    options.validate()?;
+    let expected = options.amplitude_points * options.freq_points;
+    if scan_df.len() != expected {
+        return Err(DescribingError::DimensionMismatch {
+            what: "scan-grid describing-function values",
+            expected: expected.to_string(),
+            got: scan_df.len().to_string(),
+        });
+    }
+    let (_, freqs) = scan_nodes(options)?;
+    let exact_at_nodes: Vec<(u64, c64)> = freqs.iter().map(|&w| (w.to_bits(), exact(w))).collect();
+    // Stage 1: the search on the interpolant (exact at the scan nodes).
+    let mut a = Solver::new(approx, &df, options);
+    a.l_cache.extend(exact_at_nodes.iter().copied());
+    a.scan(Some(scan_df));
+    let starts = a.newton_starts();
+    let approx_roots = a.roots_from(&starts);
+    let approx_gain = approx_roots
+        .is_empty()
+        .then(|| a.margin_point(gain_constraint, gain_sign, gain_objective))
+        .flatten();
+    let approx_phase = approx_roots
+        .is_empty()
+        .then(|| a.margin_point(phase_constraint, phase_sign, phase_objective))
+        .flatten();
+    let grid = std::mem::take(&mut a.grid);
+    drop(a);
+
+    // Stage 2: polish on the exact L.
+    let mut b = Solver::new(&mut exact, &df, options);
+    b.l_cache.extend(exact_at_nodes.iter().copied());
+    b.grid = grid;
+    let mut roots: Vec<(Point, [c64; 2])> = Vec::new();
+    let mut polished_all = true;
+    for (x, _) in &approx_roots {
+        match b.newton(*x) {
+            Some((r, jac)) => {
+                if !roots.iter().any(|(q, _)| {
+                    (q[0] - r[0]).abs() < MERGE_TOL && (q[1] - r[1]).abs() < MERGE_TOL
+                }) {
+                    roots.push((r, jac));
+                }
+            }
+            None => polished_all = false,
+        }
+    }
+    if !polished_all || (approx_roots.is_empty() && !starts.is_empty()) {
+        roots = b.roots_from(&starts);
+    }
+    if !roots.is_empty() {
+        return Ok(LimitCycleResult {
+            predicted: true,
+            cycles: cycles_of(roots),
+            df_gain_margin_db: None,
+            df_phase_margin_deg: None,
+        });
+    }
+    let mut polish = |found: Option<(Point, c64)>,
+                      constraint: fn(c64) -> f64,
+                      sign: fn(c64) -> i8,
+                      objective: fn(c64) -> f64| {
+        // No crossing on the interpolant: none on the exact L either, unless the two differ
+        // near a node; the exact search settles it.
+        let Some((x, _)) = found else {
+            return b.margin_point(constraint, sign, objective).map(|m| m.1);
+        };
+        b.project_on_curve(x, constraint)
+            .map(|p| p.1)
+            .or_else(|| b.margin_point(constraint, sign, objective).map(|m| m.1))
+    };
+    let gain = polish(approx_gain, gain_constraint, gain_sign, gain_objective)
+        .map(|g| -20.0 * g.norm().log10())
+        .unwrap_or(f64::INFINITY);
+    let phase = polish(approx_phase, phase_constraint, phase_sign, phase_objective)
+        .map(|g| wrap_pi(g.arg() + PI).to_degrees())
+        .unwrap_or(f64::INFINITY);
+    Ok(LimitCycleResult {
+        predicted: false,
+        cycles: Vec::new(),
+        df_gain_margin_db: Some(gain),
+        df_phase_margin_deg: Some(phase),
+    })
+}
+
 /// Wraps an angle into `(−π, π]` (the convention of the linear margins).
 fn wrap_pi(x: f64) -> f64 {
     x - 2.0 * PI * ((x - PI) / (2.0 * PI)).ceil()
@@ -489,6 +613,14 @@ where
     }
 
     fn solve_roots(&mut self) -> Vec<LimitCycle> {
+        let starts = self.newton_starts();
+        let roots = self.roots_from(&starts);
+        cycles_of(roots)
+    }
+
+    /// Where Newton starts: cells where both parts of `1 + L·N` change sign, and grid
+    /// nodes where `|1 + L·N|` has a small local minimum.
+    fn newton_starts(&self) -> Vec<Point> {
         let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
         let mut starts: Vec<Point> = Vec::new();
         for i in 0..na - 1 {
@@ -549,9 +681,13 @@ where
                 }
             }
         }
+        starts
+    }
 
+    /// Distinct roots (and the Jacobian there) found by Newton from `starts`.
+    fn roots_from(&mut self, starts: &[Point]) -> Vec<(Point, [c64; 2])> {
         let mut roots: Vec<(Point, [c64; 2])> = Vec::new();
-        for s in starts {
+        for &s in starts {
             // A start in the cell of a known root would only find it again.
             if roots.iter().any(|(r, _)| {
                 (r[0] - s[0]).abs() <= self.step[0] && (r[1] - s[1]).abs() <= self.step[1]
@@ -566,20 +702,7 @@ where
                 }
             }
         }
-        let mut cycles: Vec<LimitCycle> = roots
-            .into_iter()
-            .map(|(x, jac)| {
-                // Loeb determinant in (ln a, ln ω); same sign as in (a, ω).
-                let loeb = jac[0].re * jac[1].im - jac[1].re * jac[0].im;
-                LimitCycle {
-                    amplitude: x[0].exp(),
-                    freq_rad_s: x[1].exp(),
-                    stable_cycle: loeb > 0.0,
-                }
-            })
-            .collect();
-        cycles.sort_by(|a, b| a.amplitude.total_cmp(&b.amplitude));
-        cycles
+        roots
     }
 
     /// Root of `constraint(L·N)` on the segment `p → q` by Illinois regula
@@ -647,6 +770,16 @@ where
         sign: fn(c64) -> i8,
         objective: fn(c64) -> f64,
     ) -> Option<c64> {
+        self.margin_point(constraint, sign, objective).map(|b| b.1)
+    }
+
+    /// [`margin`](Self::margin) with the minimiser `(ln a, ln ω)`.
+    fn margin_point(
+        &mut self,
+        constraint: fn(c64) -> f64,
+        sign: fn(c64) -> i8,
+        objective: fn(c64) -> f64,
+    ) -> Option<(Point, c64)> {
         let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
         // 2: no value at the node.
         let signs: Vec<i8> = self.grid.iter().map(|g| g.map_or(2, sign)).collect();
@@ -736,7 +869,20 @@ where
                 consider(value, x, g, &mut best);
             }
         }
-        best.map(|b| b.2)
+        best.map(|b| (b.1, b.2))
+    }
+
+    /// The point of the curve `constraint(L·N) = 0` nearest `x` along the coordinate the
+    /// constraint varies fastest with, and `L·N` there: where a minimiser found on an
+    /// approximate L moves to on this (exact) L. An interior minimum's value is stationary
+    /// along the curve, so the projection's error in the margin is second order.
+    fn project_on_curve(&mut self, x: Point, constraint: fn(c64) -> f64) -> Option<(Point, c64)> {
+        let grad = self.constraint_gradient(x, constraint)?;
+        // As in `minimise_along_curve`: solve along the coordinate of the larger gradient.
+        let solve = if grad[0].abs() >= grad[1].abs() { 0 } else { 1 };
+        let p = self.solve_on_line(x, solve, grad[solve], constraint)?;
+        let g = self.loop_gain(p)?;
+        self.in_region(p, 0.0).then_some((p, g))
     }
 
     /// Point of the curve `constraint(L·N) = 0` on the line through `guess`

@@ -78,8 +78,8 @@ pub use jets::{
     REAR_GROUP_COUNT,
 };
 pub use limit_cycle::{
-    find_limit_cycles, find_limit_cycles_with_scan, scan_nodes, LimitCycle, LimitCycleOptions,
-    LimitCycleResult,
+    find_limit_cycles, find_limit_cycles_polished, find_limit_cycles_with_scan, scan_nodes,
+    LimitCycle, LimitCycleOptions, LimitCycleResult,
 };
 pub use nonlinearity::{
     DeadZoneRelay, HysteresisRelay, MultiLevelRelay, Quantizer, Relay, Saturation,
