@@ -24,7 +24,7 @@ mod sql {
     use std::process::Output;
     use std::sync::OnceLock;
 
-    use super::common::{disperse, path_str, run_oracle, scratch};
+    use super::common::{disperse, path_str, run_oracle, scratch, sweep_into_scratch};
     use serde_json::{json, Value};
 
     const SPEC: &str = r#"
@@ -49,26 +49,7 @@ steps = 2
     /// A 6-case sweep in 2 batches (so every table has several parts).
     fn dataset() -> &'static Path {
         static DIR: OnceLock<PathBuf> = OnceLock::new();
-        DIR.get_or_init(|| {
-            let dir = scratch("query-dataset");
-            let spec = dir.join("spec.toml");
-            fs::write(&spec, SPEC).unwrap();
-            let out = dir.join("results");
-            let run = disperse(&[
-                "sweep",
-                path_str(&spec),
-                "--out",
-                path_str(&out),
-                "--batch-size",
-                "4",
-            ]);
-            assert!(
-                run.status.success(),
-                "{}",
-                String::from_utf8_lossy(&run.stderr)
-            );
-            out
-        })
+        DIR.get_or_init(|| sweep_into_scratch("query-dataset", SPEC, 4).1)
     }
 
     /// Queries over every table: aggregates per configuration and loop (with the +inf of

@@ -8,7 +8,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use common::{disperse, path_str, run_oracle, scratch};
+use common::{disperse, path_str, run_oracle, scratch, sweep_into_scratch};
 use serde_json::{json, Value};
 
 /// Rigid body with the describing-function check (so `limit_cycles` has predictions), in
@@ -48,23 +48,7 @@ struct Made {
 fn made() -> &'static Made {
     static MADE: OnceLock<Made> = OnceLock::new();
     MADE.get_or_init(|| {
-        let dir = scratch("report-cli");
-        let spec = dir.join("spec.toml");
-        std::fs::write(&spec, SPEC).unwrap();
-        let dataset = dir.join("results");
-        let run = disperse(&[
-            "sweep",
-            path_str(&spec),
-            "--out",
-            path_str(&dataset),
-            "--batch-size",
-            "5",
-        ]);
-        assert!(
-            run.status.success(),
-            "{}",
-            String::from_utf8_lossy(&run.stderr)
-        );
+        let (dir, dataset) = sweep_into_scratch("report-cli", SPEC, 5);
         let html = dir.join("report.html");
         let rep = disperse(&[
             "report",

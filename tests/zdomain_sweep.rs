@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{disperse, path_str, run_oracle, scratch};
+use common::{disperse, path_str, run_oracle, scratch, sweep_into_scratch};
 use serde_json::{json, Value};
 
 fn ok_json(args: &[&str]) -> Value {
@@ -52,12 +52,7 @@ values = [0, 2]
 /// cycles are those `analyze --domain z` gives with the same sampling on the command line.
 #[test]
 fn z_sweep_tables_carry_the_domain_and_equal_analyze() {
-    let dir = scratch("z-sweep");
-    let spec = dir.join("z.toml");
-    std::fs::write(&spec, Z_GRID).unwrap();
-    let out = dir.join("out");
-    let o = disperse(&["sweep", path_str(&spec), "--out", path_str(&out)]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (_, out) = sweep_into_scratch("z-sweep", Z_GRID, 2);
     let manifest: Value =
         serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["schema_version"], 2);

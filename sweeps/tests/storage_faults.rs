@@ -166,6 +166,7 @@ fn survive(
         Fault::Fail(std::io::ErrorKind::ReadOnlyFilesystem) => "Read-only file system",
         Fault::Fail(_) => "input/output error",
         Fault::PowerLoss => "simulated power loss",
+        Fault::Call(_) => "fault hook",
     };
     assert!(err.contains(expected), "{name}: {err}");
     assert!(

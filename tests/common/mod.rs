@@ -26,6 +26,30 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
+/// Writes `spec` into a fresh scratch directory `name` and sweeps it into `name/results` in
+/// batches of `batch_size` (so the tables have several parts); panics with the sweep's
+/// stderr if it fails. Returns (scratch directory, results directory).
+pub fn sweep_into_scratch(name: &str, spec: &str, batch_size: u64) -> (PathBuf, PathBuf) {
+    let dir = scratch(name);
+    let spec_path = dir.join("spec.toml");
+    std::fs::write(&spec_path, spec).unwrap();
+    let out = dir.join("results");
+    let run = disperse(&[
+        "sweep",
+        path_str(&spec_path),
+        "--out",
+        path_str(&out),
+        "--batch-size",
+        &batch_size.to_string(),
+    ]);
+    assert!(
+        run.status.success(),
+        "sweep of {name}: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    (dir, out)
+}
+
 pub fn run_oracle(script: &str, input: &serde_json::Value) -> serde_json::Value {
     let python = std::env::var("DISPERSE_PYTHON").unwrap_or_else(|_| "python3".into());
     let path: PathBuf = repo().join("tests/oracles").join(script);
