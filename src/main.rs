@@ -209,7 +209,7 @@ pub(crate) fn gpu_backend(
             if choice == disperse_kernels::BackendChoice::Gpu {
                 eprintln!("disperse: backend: gpu ({})", g.adapter().describe());
             }
-            Some(std::sync::Arc::new(g))
+            Some(std::sync::Arc::new(*g))
         }
     })
 }
@@ -926,7 +926,7 @@ fn df(args: &DfArgs) -> Result<()> {
             None => (1e-3, 1e3),
         };
         let opts = d::LimitCycleOptions::new((amps[0], amps[amps.len() - 1]), (wlo, whi));
-        let r = d::find_limit_cycles(|w| g.eval(w), |a, w| n_of(a, w), &opts)
+        let r = d::find_limit_cycles(|w| g.eval(w), &n_of, &opts)
             .map_err(|e| anyhow::anyhow!("limit-cycle search: {e}"))?;
         cycles_json = json!({
             "predicted": r.predicted,

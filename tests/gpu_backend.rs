@@ -140,13 +140,11 @@ fn ids(b: &RecordBatch) -> &UInt64Array {
 
 type Key = (u64, String, String);
 
+/// The float and flag columns of one row.
+type Columns = (Vec<Option<f64>>, Vec<Option<bool>>);
+
 /// Rows of `table` keyed by (case, config, loop), with the named float and bool columns.
-fn keyed(
-    dir: &Path,
-    table: &str,
-    floats: &[&str],
-    flags: &[&str],
-) -> BTreeMap<Key, (Vec<Option<f64>>, Vec<Option<bool>>)> {
+fn keyed(dir: &Path, table: &str, floats: &[&str], flags: &[&str]) -> BTreeMap<Key, Columns> {
     let mut out = BTreeMap::new();
     for b in batches(dir, table) {
         for r in 0..b.num_rows() {

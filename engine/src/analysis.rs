@@ -98,6 +98,7 @@ pub fn neutral_states(a: &Mat<f64>) -> Vec<usize> {
 }
 
 /// The largest strongly connected component of the influence graph (Kosaraju, iterative).
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 fn largest_scc(a: &Mat<f64>) -> Vec<usize> {
     let n = a.nrows();
     let edge = |from: usize, to: usize| from != to && a[(to, from)] != 0.0;
@@ -417,6 +418,7 @@ pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
 }
 
 /// [`loop_at_a_time`] of loop `i` with the loops `s` (distinct, not `i`) closed.
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 pub fn schur_loop(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
     let k = s.len();
     if k == 0 {

@@ -95,6 +95,7 @@ fn jet_levels(kj: faer::MatRef<'_, f64>, axis: usize) -> f64 {
 
 /// Tabulates N(a, ω) of the RCS axes of a vehicle (mixing and jet logic), each jet's
 /// modulator running at its own period (`rcs.pwm_period_s`).
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 pub fn rcs_describing(
     mix: &Mixing,
     rcs: &RcsLogic,
@@ -154,6 +155,7 @@ pub fn rcs_describing(
 /// is the one approximation: a pulse of width u·T at the start of the sample instead of a
 /// held level u, a timing error below T/2 that the ZOH phase of L already bounds.) The
 /// search runs up to `freq_max_rad_s`, which the caller keeps below the Nyquist frequency.
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 pub fn rcs_describing_sampled(
     mix: &Mixing,
     rcs: &RcsLogic,
@@ -192,7 +194,7 @@ pub fn rcs_describing_sampled(
     }
     let f_lo = grid.freq_range_rad_s.0;
     let f_hi = grid.freq_range_rad_s.1.min(freq_max_rad_s);
-    if !(f_hi > f_lo) {
+    if f_hi.is_nan() || f_lo.is_nan() || f_hi <= f_lo {
         return Err(crate::describing::invalid(
             "freq_max_rad_s",
             format!("the search band ({f_lo}, {f_hi}) rad/s is empty"),
@@ -231,7 +233,7 @@ pub fn check_loop(
             df_phase_margin_deg: Some(f64::INFINITY),
         });
     };
-    find_limit_cycles(|w| l(w), |a, w| table.interpolate(a, w), &scan_options(df))
+    find_limit_cycles(&mut *l, |a, w| table.interpolate(a, w), &scan_options(df))
 }
 
 /// The search of [`check_loop`].
@@ -324,7 +326,7 @@ pub fn check_loop_polished(
 ) -> Result<LimitCycleResult, DescribingError> {
     match (&df.tables[axis], scan) {
         (Some(table), Some(scan)) => find_limit_cycles_polished(
-            |w| l(w),
+            &mut *l,
             |w| approx.eval(w),
             |a, w| table.interpolate(a, w),
             scan,
@@ -356,7 +358,7 @@ pub fn check_loop_with_scan(
 ) -> Result<LimitCycleResult, DescribingError> {
     match (&df.tables[axis], scan) {
         (Some(table), Some(scan)) => find_limit_cycles_with_scan(
-            |w| l(w),
+            &mut *l,
             |a, w| table.interpolate(a, w),
             scan,
             &scan_options(df),

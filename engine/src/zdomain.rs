@@ -10,7 +10,7 @@
 //!   after it:
 //!
 //!   $$x_{k+1} = Φ x_k + Γ_1 v_{k-d-1} + Γ_0 v_{k-d},\quad Φ = e^{AT},\;
-//!     Γ_0 = Ψ(T-f),\; Γ_1 = e^{A(T-f)} Ψ(f),\; Ψ(h) = \int_0^h e^{As}\,ds\,B.$$
+//!   Γ_0 = Ψ(T-f),\; Γ_1 = e^{A(T-f)} Ψ(f),\; Ψ(h) = \int_0^h e^{As}\,ds\,B.$$
 //!
 //!   The d + 1 (d when f = 0) past demand vectors are states. A sample y_k = C x(kT) + D u(kT)
 //!   reads the input held at that instant (v_{k−d−1} when f > 0), so τ_c > 0 leaves no direct
@@ -528,11 +528,11 @@ pub fn discretise_controller(ctrl: &StateSpace, h: &[f64], t: f64) -> DiscreteSy
     }
 }
 
+/// (A, B, C, D) of a state-space system.
+pub type Abcd = (Mat<f64>, Mat<f64>, Mat<f64>, Mat<f64>);
+
 /// The w-plane system whose response at jν, ν = tan(ωT/2), is that of `sys` at z = e^{jωT}.
-pub fn w_plane(
-    sys: &StateSpace,
-    what: &'static str,
-) -> Result<(Mat<f64>, Mat<f64>, Mat<f64>, Mat<f64>), ZError> {
+pub fn w_plane(sys: &StateSpace, what: &'static str) -> Result<Abcd, ZError> {
     let n = sys.nx();
     let (a, b, c, d) = (&sys.a, &sys.b, &sys.c, &sys.d);
     let ipa = Mat::from_fn(n, n, |i, j| if i == j { 1.0 } else { 0.0 } + a[(i, j)]);

@@ -78,7 +78,7 @@ impl fmt::Display for BackendChoice {
 /// The resolved backend: `None` is the CPU path.
 pub enum Selected {
     Cpu,
-    Gpu(GpuBackend),
+    Gpu(Box<GpuBackend>),
 }
 
 /// Resolves `--backend`. `Auto` takes the first hardware adapter with f64 shaders and
@@ -87,11 +87,11 @@ pub enum Selected {
 pub fn select(choice: BackendChoice, log: &mut dyn FnMut(&str)) -> Result<Selected, BackendError> {
     match choice {
         BackendChoice::Cpu => Ok(Selected::Cpu),
-        BackendChoice::Gpu => Ok(Selected::Gpu(GpuBackend::new(true)?)),
+        BackendChoice::Gpu => Ok(Selected::Gpu(Box::new(GpuBackend::new(true)?))),
         BackendChoice::Auto => match GpuBackend::new(false) {
             Ok(g) => {
                 log(&format!("backend: gpu ({})", g.adapter().describe()));
-                Ok(Selected::Gpu(g))
+                Ok(Selected::Gpu(Box::new(g)))
             }
             Err(e) => {
                 log(&format!("backend: cpu ({e})"));

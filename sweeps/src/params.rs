@@ -625,8 +625,8 @@ pub fn apply(vehicle: &mut Vehicle, path: &str, value: f64) -> Result<(), ParamE
 /// The values a parameter can physically take, as the vehicle parser requires them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Domain {
-    /// > 0: masses, moments of inertia, frequencies, bandwidths, dynamic pressure, speeds,
-    /// lengths, areas, scale factors, time constants.
+    /// Greater than 0: masses, moments of inertia, frequencies, bandwidths, dynamic
+    /// pressure, speeds, lengths, areas, scale factors, time constants, sample periods.
     Positive,
     /// ≥ 0: delays, damping ratios, thrust.
     NonNegative,

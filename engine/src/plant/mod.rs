@@ -305,6 +305,7 @@ impl NameList {
     }
 }
 
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 fn build_plant_named(
     v: &Vehicle,
     opts: &PlantOptions,

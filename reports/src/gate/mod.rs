@@ -180,6 +180,9 @@ pub fn confidence_shown(violating: u64, n: u64, fraction: f64) -> f64 {
     1.0 - binomial_cdf(violating, n, 1.0 - fraction)
 }
 
+/// A configuration's name and the values of one metric column for it.
+type ConfigColumn = (&'static str, Vec<Option<f64>>);
+
 fn column<'a, T: 'static>(
     b: &'a RecordBatch,
     name: &str,
@@ -281,6 +284,7 @@ pub fn evaluate(ds: &Dataset, t: &Thresholds) -> Result<GateOutcome, GateError> 
     })
 }
 
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 fn scan_cases(ds: &Dataset, t: &Thresholds, accs: &mut [Acc]) -> Result<CaseScan, GateError> {
     let configs: Vec<&'static str> = CONFIGS.iter().map(|c| c.name()).collect();
     let mut seen = vec![0u64; ds.cases_total.div_ceil(64) as usize];
@@ -299,7 +303,7 @@ fn scan_cases(ds: &Dataset, t: &Thresholds, accs: &mut [Acc]) -> Result<CaseScan
         let status = column::<StringArray>(b, "status", &path)?;
         let error = column::<StringArray>(b, "error", &path)?;
         // Per rule, the columns of its configurations, read once per batch.
-        let mut cols: Vec<Vec<(&'static str, Vec<Option<f64>>)>> = Vec::new();
+        let mut cols: Vec<Vec<ConfigColumn>> = Vec::new();
         for &r in &rules {
             let mut per_config = Vec::new();
             for c in configs.iter().copied().filter(|c| t.rules[r].scopes(c, "")) {
@@ -365,6 +369,7 @@ fn scan_cases(ds: &Dataset, t: &Thresholds, accs: &mut [Acc]) -> Result<CaseScan
     Ok(scan)
 }
 
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 fn scan_loops(
     ds: &Dataset,
     t: &Thresholds,

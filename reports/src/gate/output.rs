@@ -381,7 +381,7 @@ mod tests {
         assert_eq!(number(f64::INFINITY), "+inf");
         assert_eq!(number(12.3456), "12.35");
         assert_eq!(number(0.0012345), "0.001234");
-        assert_eq!(number(-3.14159), "-3.142");
+        assert_eq!(number(-1.23456), "-1.235");
         assert_eq!(number(1.5e-12), "1.500e-12");
     }
 

@@ -88,7 +88,7 @@ fn rect_path(d: &mut String, x: f64, y: f64, w: f64, h: f64) {
 
 /// Tick values at a 1-2-5 step over [lo, hi], about `n` of them.
 fn ticks(lo: f64, hi: f64, n: f64) -> Vec<f64> {
-    if !(hi > lo) {
+    if hi.is_nan() || lo.is_nan() || hi <= lo {
         return vec![lo];
     }
     let step = nice125((hi - lo) / n);
