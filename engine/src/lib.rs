@@ -17,6 +17,8 @@ pub mod analysis;
 pub mod control;
 pub mod describing;
 pub mod fastresp;
+#[doc(hidden)]
+pub mod fuzz;
 pub mod input;
 pub mod limitcycle;
 pub mod linalg;

@@ -3,6 +3,8 @@
 
 pub mod dataset;
 pub mod export;
+#[doc(hidden)]
+pub mod fuzz;
 pub mod gate;
 pub mod manifest;
 pub mod plots;

@@ -131,22 +131,24 @@ pub fn read_all(out: &Path) -> io::Result<Vec<(PathBuf, Manifest)>> {
 pub fn read(path: &Path) -> io::Result<Manifest> {
     let text = fs::read_to_string(path)
         .map_err(|e| io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
-    let m: Manifest = serde_json::from_str(&text).map_err(|e| {
+    parse(text.as_bytes())
+        .map_err(|e| io::Error::new(e.kind(), format!("{}: {e}", path.display())))
+}
+
+/// Parses and checks the bytes of one manifest (what [`read`] does after reading the file);
+/// errors are not prefixed with a file name.
+pub fn parse(bytes: &[u8]) -> io::Result<Manifest> {
+    let m: Manifest = serde_json::from_slice(bytes).map_err(|e| {
         io::Error::new(
             io::ErrorKind::InvalidData,
-            format!(
-                "{}: line {}: not a disperse manifest: {e}",
-                path.display(),
-                e.line()
-            ),
+            format!("line {}: not a disperse manifest: {e}", e.line()),
         )
     })?;
     if m.format != FORMAT {
         return Err(io::Error::new(
             io::ErrorKind::InvalidData,
             format!(
-                "{}: key `format`: expected \"{FORMAT}\", found \"{}\"",
-                path.display(),
+                "key `format`: expected \"{FORMAT}\", found \"{}\"",
                 m.format
             ),
         ));

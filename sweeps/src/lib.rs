@@ -11,6 +11,8 @@
 //!
 //! The spec format and the sampler algorithms (a stability contract) are in `sweeps/SPEC.md`.
 
+#[doc(hidden)]
+pub mod fuzz;
 pub mod lock;
 pub mod manifest;
 pub mod normal;
