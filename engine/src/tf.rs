@@ -2,8 +2,19 @@
 //!
 //! Grammar: numbers, `s`, `+ - * /`, `^` with a non-negative integer exponent, parentheses;
 //! juxtaposition is not multiplication (write `2*s`). Errors name the column.
+//!
+//! Limits, so that any text parses in bounded time and stack: parentheses and unary signs
+//! nest at most [`MAX_NESTING`] deep, and no polynomial formed on the way exceeds degree
+//! [`MAX_DEGREE`] (each `+`, `-` and `/` multiplies denominators, so without a bound a short
+//! expression such as `((s+1)^64)^64)^64` would ask for a polynomial of degree 262 144).
 
 use faer::c64;
+
+/// Deepest nesting of parentheses and unary signs accepted.
+pub const MAX_NESTING: usize = 100;
+
+/// Highest degree of a numerator or denominator accepted, intermediate results included.
+pub const MAX_DEGREE: usize = 128;
 
 /// N(s)/D(s) with coefficients in ascending powers of s.
 #[derive(Debug, Clone, PartialEq)]
@@ -48,6 +59,10 @@ fn poly_eval(p: &[f64], s: c64) -> c64 {
 }
 
 impl TransferFunction {
+    /// Degree of the larger of numerator and denominator (as stored, zeros not trimmed).
+    fn degree(&self) -> usize {
+        self.num.len().max(self.den.len()) - 1
+    }
     fn constant(k: f64) -> Self {
         TransferFunction {
             num: vec![k],
@@ -88,6 +103,7 @@ impl TransferFunction {
         let mut p = Parser {
             b: text.as_bytes(),
             i: 0,
+            depth: 0,
         };
         let tf = p.expr()?;
         p.ws();
@@ -113,6 +129,8 @@ impl TransferFunction {
 struct Parser<'a> {
     b: &'a [u8],
     i: usize,
+    /// Current nesting of parentheses and unary signs.
+    depth: usize,
 }
 
 impl Parser<'_> {
@@ -121,6 +139,29 @@ impl Parser<'_> {
             column: self.i + 1,
             message: message.into(),
         }
+    }
+    /// Refuses an operation at column `at + 1` whose result could exceed [`MAX_DEGREE`]
+    /// (the sum of the operands' degrees bounds that of any of `+ - * /`).
+    fn check_degree(&self, at: usize, degree: usize) -> Result<(), TfError> {
+        if degree > MAX_DEGREE {
+            return Err(TfError {
+                column: at + 1,
+                message: format!(
+                    "the expression reaches degree {degree} in s; at most {MAX_DEGREE} is accepted"
+                ),
+            });
+        }
+        Ok(())
+    }
+    /// Enters one level of nesting (a parenthesis or a unary sign at `self.i`).
+    fn enter(&mut self) -> Result<(), TfError> {
+        if self.depth >= MAX_NESTING {
+            return Err(self.err(format!(
+                "parentheses and signs nest more than {MAX_NESTING} deep"
+            )));
+        }
+        self.depth += 1;
+        Ok(())
     }
     fn ws(&mut self) {
         while self.i < self.b.len() && self.b[self.i].is_ascii_whitespace() {
@@ -134,8 +175,10 @@ impl Parser<'_> {
     fn expr(&mut self) -> Result<TransferFunction, TfError> {
         let mut acc = self.term()?;
         while let Some(c @ (b'+' | b'-')) = self.peek() {
+            let at = self.i;
             self.i += 1;
             let t = self.term()?;
+            self.check_degree(at, acc.degree() + t.degree())?;
             acc = acc.add(&t, if c == b'+' { 1.0 } else { -1.0 });
         }
         Ok(acc)
@@ -143,8 +186,10 @@ impl Parser<'_> {
     fn term(&mut self) -> Result<TransferFunction, TfError> {
         let mut acc = self.power()?;
         while let Some(c @ (b'*' | b'/')) = self.peek() {
+            let at = self.i;
             self.i += 1;
             let f = self.power()?;
+            self.check_degree(at, acc.degree() + f.degree())?;
             acc = if c == b'*' { acc.mul(&f) } else { acc.div(&f) };
         }
         Ok(acc)
@@ -166,6 +211,7 @@ impl Parser<'_> {
                     column: start + 1,
                     message: "expected an integer exponent from 0 to 64".into(),
                 })?;
+            self.check_degree(start, base.degree() * n as usize)?;
             let mut out = TransferFunction::constant(1.0);
             for _ in 0..n {
                 out = out.mul(&base);
@@ -177,12 +223,18 @@ impl Parser<'_> {
     fn unary(&mut self) -> Result<TransferFunction, TfError> {
         match self.peek() {
             Some(b'-') => {
+                self.enter()?;
                 self.i += 1;
-                Ok(self.unary()?.mul(&TransferFunction::constant(-1.0)))
+                let u = self.unary()?.mul(&TransferFunction::constant(-1.0));
+                self.depth -= 1;
+                Ok(u)
             }
             Some(b'+') => {
+                self.enter()?;
                 self.i += 1;
-                self.unary()
+                let u = self.unary()?;
+                self.depth -= 1;
+                Ok(u)
             }
             _ => self.primary(),
         }
@@ -190,12 +242,14 @@ impl Parser<'_> {
     fn primary(&mut self) -> Result<TransferFunction, TfError> {
         match self.peek() {
             Some(b'(') => {
+                self.enter()?;
                 self.i += 1;
                 let e = self.expr()?;
                 if self.peek() != Some(b')') {
                     return Err(self.err("expected `)`"));
                 }
                 self.i += 1;
+                self.depth -= 1;
                 Ok(e)
             }
             Some(b's') => {
@@ -259,5 +313,29 @@ mod tests {
             .unwrap_err()
             .message
             .contains("identically zero"));
+    }
+
+    /// Found by fuzzing (`fuzz/artifacts/tf/`): deep nesting overflowed the stack, and
+    /// denominators multiplied by `+ - /` and raised by `^` grew without bound (a hang).
+    #[test]
+    fn nesting_and_degree_are_bounded() {
+        let deep = format!("{}s{}", "(".repeat(50_000), ")".repeat(50_000));
+        let e = TransferFunction::parse(&deep).unwrap_err();
+        assert_eq!(e.column, MAX_NESTING + 1, "{e}");
+        assert!(TransferFunction::parse(&format!("{}s", "-".repeat(100_000))).is_err());
+        let ok = format!("{}s{}", "(".repeat(MAX_NESTING), ")".repeat(MAX_NESTING));
+        assert!(TransferFunction::parse(&ok).is_ok());
+
+        let e = TransferFunction::parse("((s+1)^64)^64").unwrap_err();
+        assert!(e.message.contains("degree 4096"), "{e}");
+        assert_eq!(e.column, 12);
+        assert!(TransferFunction::parse("1/s+1/s^64").is_ok());
+        assert!(TransferFunction::parse("(s+1)^64*(s+1)^64").is_ok());
+        assert!(TransferFunction::parse("(s+1)^64*(s+1)^64*s").is_err());
+        let sum = vec!["2/s^31"; 40].join("-");
+        assert!(TransferFunction::parse(&sum)
+            .unwrap_err()
+            .message
+            .contains("degree"));
     }
 }

@@ -131,8 +131,7 @@ pub fn read_all(out: &Path) -> io::Result<Vec<(PathBuf, Manifest)>> {
 pub fn read(path: &Path) -> io::Result<Manifest> {
     let text = fs::read_to_string(path)
         .map_err(|e| io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
-    parse(text.as_bytes())
-        .map_err(|e| io::Error::new(e.kind(), format!("{}: {e}", path.display())))
+    parse(text.as_bytes()).map_err(|e| io::Error::new(e.kind(), format!("{}: {e}", path.display())))
 }
 
 /// Parses and checks the bytes of one manifest (what [`read`] does after reading the file);

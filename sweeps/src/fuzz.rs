@@ -15,7 +15,11 @@ pub const MAX_LHS_STRATA: u64 = 1 << 20;
 
 fn shuttle() -> &'static Vehicle {
     static SHUTTLE: OnceLock<Vehicle> = OnceLock::new();
-    SHUTTLE.get_or_init(|| builtin("shuttle-entry").expect("the built-in vehicle parses").1)
+    SHUTTLE.get_or_init(|| {
+        builtin("shuttle-entry")
+            .expect("the built-in vehicle parses")
+            .1
+    })
 }
 
 /// A sweep spec: parse it; resolve one that parses against the built-in shuttle; and for a
