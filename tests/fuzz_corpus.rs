@@ -11,8 +11,11 @@ use std::fs;
 use std::panic::{self, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
+/// The entry point of a fuzz target: the raw bytes of one input.
+type Entry = fn(&[u8]);
+
 /// Every fuzz target and its entry point.
-const TARGETS: &[(&str, fn(&[u8]))] = &[
+const TARGETS: &[(&str, Entry)] = &[
     ("vehicle", disperse_engine::fuzz::vehicle),
     ("sweep", disperse_sweeps::fuzz::sweep),
     ("gate", disperse_reports::fuzz::gate),
@@ -36,7 +39,7 @@ fn files(dir: &Path) -> Option<Vec<PathBuf>> {
 }
 
 /// Feeds each file to `entry` under `catch_unwind`; returns `path: panic message` per panic.
-fn replay(entry: fn(&[u8]), inputs: &[PathBuf]) -> Vec<String> {
+fn replay(entry: Entry, inputs: &[PathBuf]) -> Vec<String> {
     let trace = std::env::var_os("FUZZ_CORPUS_TRACE").is_some();
     let mut panics = Vec::new();
     for path in inputs {
