@@ -496,13 +496,35 @@ pub fn write_parquet_atomic(
         .map_err(|e| io::Error::new(e.kind(), format!("creating {}: {e}", parent.display())))?;
     let bytes = encode_parquet(batch, &[])?;
     crate::storage::write_atomic_with(storage, &path, |w| w.write_all(&bytes))?;
-    Ok(PartFile {
+    Ok(part_file(rel, &bytes, batch.num_rows()))
+}
+
+/// Writes an encoded part to `dir/rel` atomically through `storage` and describes it.
+pub fn write_part_bytes(
+    storage: &dyn Storage,
+    dir: &Path,
+    rel: &str,
+    bytes: &[u8],
+    rows: usize,
+) -> io::Result<PartFile> {
+    let path = dir.join(rel);
+    let parent = path.parent().expect("part paths have a directory");
+    storage
+        .create_dir_all(parent)
+        .map_err(|e| io::Error::new(e.kind(), format!("creating {}: {e}", parent.display())))?;
+    crate::storage::write_atomic_with(storage, &path, |w| w.write_all(bytes))?;
+    Ok(part_file(rel, bytes, rows))
+}
+
+/// The manifest's description of a part with these bytes at `rel` (`TABLE/NAME.parquet`).
+pub fn part_file(rel: &str, bytes: &[u8], rows: usize) -> PartFile {
+    PartFile {
         table: rel.split('/').next().unwrap_or_default().to_owned(),
         path: rel.to_owned(),
         bytes: bytes.len() as u64,
-        rows: batch.num_rows() as u64,
-        sha256: sha256_hex(&bytes),
-    })
+        rows: rows as u64,
+        sha256: sha256_hex(bytes),
+    }
 }
 
 /// Writes `text` to `path` atomically on the real disk (temporary name, fsync, rename, fsync

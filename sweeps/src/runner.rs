@@ -662,6 +662,46 @@ fn same_directory(out: &Path, identity: Option<(u64, u64)>) -> io::Result<()> {
 }
 
 /// Removes temporary files a killed process of this shard left behind.
+/// Writes one part, idempotently: a part file already there (a run killed after the rename,
+/// before its manifest listed it) with the same content is kept as it is; with other content
+/// it is an error, never overwritten. A part the manifest recorded but that is damaged is
+/// rewritten only with the content it recorded.
+fn write_part(
+    storage: &dyn disperse_reports::storage::Storage,
+    out: &Path,
+    rel: &str,
+    bytes: &[u8],
+    rows: usize,
+    recorded: &HashMap<String, String>,
+) -> io::Result<manifest::PartFile> {
+    let sha = results::sha256_hex(bytes);
+    let path = out.join(rel);
+    let differs = |what: &str, other: &str| {
+        io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!(
+                "{}: the recomputed part has SHA-256 {sha}, {what} {other}: the same spec, shard \
+                 and batch must give the same bytes; refusing to overwrite (was the engine or its \
+                 input changed under this directory?)",
+                path.display()
+            ),
+        )
+    };
+    match recorded.get(rel) {
+        Some(want) if *want != sha => return Err(differs("but the manifest recorded", want)),
+        Some(_) => {}
+        None => {
+            if let Ok((_, existing)) = results::hash_file(&path) {
+                if existing != sha {
+                    return Err(differs("but the file there has", &existing));
+                }
+                return Ok(results::part_file(rel, bytes, rows));
+            }
+        }
+    }
+    results::write_part_bytes(storage, out, rel, bytes, rows)
+}
+
 fn remove_stale_temporaries(out: &Path, shard: Shard) -> io::Result<()> {
     let prefix = format!("part-s{}of{}-", shard.index, shard.count);
     for table in results::TABLES {
@@ -742,13 +782,19 @@ pub fn run(
     remove_stale_temporaries(&opts.out, opts.shard)?;
 
     // Keep only listed batches whose files are all present with their recorded length and
-    // SHA-256; a damaged part is recomputed (and rewritten with the same content).
+    // SHA-256; a damaged part is recomputed, and must come out with the hash its manifest
+    // recorded (the same spec, shard and batch always give the same bytes).
+    let mut recorded: HashMap<String, String> = HashMap::new();
     m.parts.retain(|p| {
-        p.files.len() == results::TABLES.len()
+        let intact = p.files.len() == results::TABLES.len()
             && p.files.iter().all(|f| {
                 results::hash_file(&opts.out.join(&f.path))
                     .is_ok_and(|(bytes, sha)| bytes == f.bytes && sha == f.sha256)
-            })
+            });
+        if !intact {
+            recorded.extend(p.files.iter().map(|f| (f.path.clone(), f.sha256.clone())));
+        }
+        intact
     });
     m.cases_done = m.parts.iter().map(|p| p.cases).sum();
     m.cases_failed = m.parts.iter().map(|p| p.failed).sum();
@@ -796,7 +842,15 @@ pub fn run(
                     let mut files = Vec::with_capacity(results::TABLES.len());
                     for (table, rb) in results::record_batches(&params, domain, &records) {
                         let rel = manifest::part_path(&table, shard, b);
-                        files.push(results::write_parquet_atomic(&*storage, &out, &rel, &rb)?);
+                        let bytes = results::encode_parquet(&rb, &[])?;
+                        files.push(write_part(
+                            &*storage,
+                            &out,
+                            &rel,
+                            &bytes,
+                            rb.num_rows(),
+                            &recorded,
+                        )?);
                     }
                     Ok(files)
                 })();

@@ -261,3 +261,101 @@ fn a_read_only_directory_is_a_clear_error() {
         "{err}"
     );
 }
+
+/// Resume is idempotent and never overwrites: a part file already in place but not yet listed
+/// (the run stopped after its rename) is kept as it is when its content is what the batch
+/// gives, and is an error when it is not; a listed part that is damaged is recomputed, and a
+/// recomputation that does not give the hash the manifest recorded is an error.
+#[test]
+fn resume_keeps_identical_parts_and_refuses_to_overwrite_different_ones() {
+    use std::os::unix::fs::MetadataExt;
+    let sweep = sweep();
+    let want = reference(&sweep, "idempotent");
+    // Stop at the directory sync after the first part's rename: the part is in place, unlisted.
+    let out = scratch("idempotent-kept");
+    let first_part_sync = Trigger {
+        op: Some(Op::SyncDir),
+        nth: 1,
+        fault: Fault::Fail(std::io::ErrorKind::Other),
+    };
+    run_on(
+        &sweep,
+        &out,
+        Arc::new(FaultyDisk::new(first_part_sync, 0)),
+        false,
+    )
+    .unwrap_err();
+    let listed: Vec<String> = manifest::read(&out.join("manifest.json"))
+        .unwrap()
+        .parts
+        .iter()
+        .flat_map(|p| p.files.iter().map(|f| f.path.clone()))
+        .collect();
+    let cases_part = out.join("cases/part-s0of1-b000000.parquet");
+    assert!(cases_part.exists() && listed.is_empty(), "{listed:?}");
+    let inode = std::fs::metadata(&cases_part).unwrap().ino();
+    let m = run_on(
+        &sweep,
+        &out,
+        Arc::new(disperse_reports::storage::Disk),
+        true,
+    )
+    .unwrap();
+    assert_eq!(listing(&m), want);
+    assert_eq!(
+        std::fs::metadata(&cases_part).unwrap().ino(),
+        inode,
+        "the identical part was rewritten"
+    );
+
+    // The same unlisted part with other content: refused, left as it is.
+    let out = scratch("idempotent-refused");
+    run_on(
+        &sweep,
+        &out,
+        Arc::new(FaultyDisk::new(first_part_sync, 0)),
+        false,
+    )
+    .unwrap_err();
+    let cases_part = out.join("cases/part-s0of1-b000000.parquet");
+    let mut other = std::fs::read(&cases_part).unwrap();
+    let mid = other.len() / 2;
+    other[mid] ^= 1;
+    std::fs::write(&cases_part, &other).unwrap();
+    let err = run_on(
+        &sweep,
+        &out,
+        Arc::new(disperse_reports::storage::Disk),
+        true,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("refusing to overwrite") && err.contains("cases/part-s0of1-b000000"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&cases_part).unwrap(), other);
+
+    // A listed part damaged, and its recorded hash not what the batch gives: an error.
+    let out = scratch("idempotent-record");
+    run_on(
+        &sweep,
+        &out,
+        Arc::new(disperse_reports::storage::Disk),
+        false,
+    )
+    .unwrap();
+    let mpath = out.join("manifest.json");
+    let text = std::fs::read_to_string(&mpath).unwrap();
+    let sha = &want.iter().find(|w| w.0.starts_with("margins/")).unwrap().1;
+    std::fs::write(&mpath, text.replacen(sha.as_str(), &"0".repeat(64), 1)).unwrap();
+    let err = run_on(
+        &sweep,
+        &out,
+        Arc::new(disperse_reports::storage::Disk),
+        true,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("but the manifest recorded 0000"), "{err}");
+}
