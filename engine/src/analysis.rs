@@ -547,6 +547,52 @@ pub struct PreparedCase {
     keep_responses: bool,
 }
 
+/// The limit-cycle check of every RCS loop of `rcs_only` and `blended` (the continuous and
+/// the sampled analyses alike): `loop_at(ω, i, closed)` is loop i's loop-at-a-time response
+/// with the loops `closed` closed, already known on `grid` (the margins evaluated it there).
+/// Each loop is searched on a spline of its L through the grid and the scan frequencies and
+/// polished on the exact L ([`crate::limitcycle::check_loop_polished`]).
+pub(crate) fn rcs_limit_cycles(
+    df: &RcsDescribing,
+    grid: &[f64],
+    loop_at: &mut dyn FnMut(f64, usize, &[usize]) -> c64,
+) -> Result<Vec<LimitCycleRow>, crate::describing::DescribingError> {
+    // N at the scan nodes, per axis, shared by both configurations.
+    let mut scans: [Option<Option<Vec<c64>>>; 4] = [None, None, None, None];
+    let knots = crate::limitcycle::spline_knots(df, grid)?;
+    let mut rows = Vec::with_capacity(8);
+    for cfg in [Config::RcsOnly, Config::Blended] {
+        let closed = cfg.loops();
+        for &lp in closed.iter().filter(|l| l.is_rcs()) {
+            let others: Vec<usize> = closed
+                .iter()
+                .map(|c| c.index())
+                .filter(|&c| c != lp.index())
+                .collect();
+            let mut f = |w: f64| loop_at(w, lp.index(), &others);
+            let axis = lp.index();
+            if scans[axis].is_none() {
+                scans[axis] = Some(crate::limitcycle::scan_values(df, axis)?);
+            }
+            let scan = scans[axis].as_ref().and_then(|s| s.as_deref());
+            let knots: Vec<(f64, c64)> = knots.iter().map(|&w| (w, f(w))).collect();
+            let result = match crate::limitcycle::LogSpline::new(knots) {
+                Some(spline) => {
+                    crate::limitcycle::check_loop_polished(df, axis, scan, &mut f, &spline)?
+                }
+                None => crate::limitcycle::check_loop_with_scan(df, axis, scan, &mut f)?,
+            };
+            rows.push(LimitCycleRow {
+                config: cfg,
+                lp,
+                result,
+                jet_levels_per_demand: df.jet_levels_per_demand[axis],
+            });
+        }
+    }
+    Ok(rows)
+}
+
 /// The stages of [`analyze_case_with_df`] before any frequency response.
 pub fn prepare_case(
     v: &Vehicle,
@@ -669,43 +715,10 @@ fn finish_case(
             });
         }
     }
-    let mut limit_cycles = Vec::new();
-    if let Some(df) = df {
-        // N at the scan nodes, per axis, shared by both configurations.
-        let mut scans: [Option<Option<Vec<c64>>>; 4] = [None, None, None, None];
-        let knots = crate::limitcycle::spline_knots(df, grid)?;
-        for cfg in [Config::RcsOnly, Config::Blended] {
-            let closed = cfg.loops();
-            for &lp in closed.iter().filter(|l| l.is_rcs()) {
-                let others: Vec<usize> = closed
-                    .iter()
-                    .map(|c| c.index())
-                    .filter(|&c| c != lp.index())
-                    .collect();
-                let mut f = |w: f64| cache.loop_at(w, lp.index(), &others);
-                let axis = lp.index();
-                if scans[axis].is_none() {
-                    scans[axis] = Some(crate::limitcycle::scan_values(df, axis)?);
-                }
-                let scan = scans[axis].as_ref().and_then(|s| s.as_deref());
-                // The search runs on a spline of L through the grid (known from the margins)
-                // and the scan frequencies, and is polished on the exact L.
-                let knots: Vec<(f64, c64)> = knots.iter().map(|&w| (w, f(w))).collect();
-                let result = match crate::limitcycle::LogSpline::new(knots) {
-                    Some(spline) => {
-                        crate::limitcycle::check_loop_polished(df, axis, scan, &mut f, &spline)?
-                    }
-                    None => crate::limitcycle::check_loop_with_scan(df, axis, scan, &mut f)?,
-                };
-                limit_cycles.push(LimitCycleRow {
-                    config: cfg,
-                    lp,
-                    result,
-                    jet_levels_per_demand: df.jet_levels_per_demand[axis],
-                });
-            }
-        }
-    }
+    let limit_cycles = match df {
+        Some(df) => rcs_limit_cycles(df, grid, &mut |w, lp, others| cache.loop_at(w, lp, others))?,
+        None => Vec::new(),
+    };
     let frequency_points = cache.values.len();
     Ok(CaseAnalysis {
         eigen,

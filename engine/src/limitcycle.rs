@@ -95,7 +95,6 @@ fn jet_levels(kj: faer::MatRef<'_, f64>, axis: usize) -> f64 {
 
 /// Tabulates N(a, ω) of the RCS axes of a vehicle (mixing and jet logic), each jet's
 /// modulator running at its own period (`rcs.pwm_period_s`).
-#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 pub fn rcs_describing(
     mix: &Mixing,
     rcs: &RcsLogic,
@@ -110,39 +109,50 @@ pub fn rcs_describing(
         grid,
     )?;
     let freqs = log_spaced(grid.freq_range_rad_s.0, grid.freq_range_rad_s.1, grid.freqs)?;
-    let mut tables = Vec::with_capacity(4);
-    let mut levels = [0.0; 4];
-    for axis in 0..4 {
-        levels[axis] = jet_levels(kj.as_ref(), axis);
-        if axis == 3 {
-            tables.push(None);
-            continue;
-        }
-        let nl = RcsAxis::from_mats(
-            kj.as_ref(),
-            mix.jet_effect.as_ref(),
-            axis,
-            rcs.activation_threshold,
-            JetModel::Pwm(pwm),
-        )?;
+    let opts = PeriodicDfOptions {
+        min_samples: 1024,
+        ..PeriodicDfOptions::default()
+    };
+    let (tables, levels) = axis_tables(mix, rcs, pwm, |nl| {
         let mut elem = nl.pwm().expect("PWM jet model");
-        let opts = PeriodicDfOptions {
-            min_samples: 1024,
-            ..PeriodicDfOptions::default()
-        };
-        tables.push(Some(DfTable::from_sampled(
-            &mut elem,
-            amps.clone(),
-            freqs.clone(),
-            &opts,
-        )?));
-    }
+        DfTable::from_sampled(&mut elem, amps.clone(), freqs.clone(), &opts)
+    })?;
     Ok(RcsDescribing {
         tables,
         amplitude_range: (amps[0], amps[amps.len() - 1]),
         freq_range_rad_s: grid.freq_range_rad_s,
         jet_levels_per_demand: levels,
     })
+}
+
+/// The table of each rotational axis (roll, pitch, yaw; `None` for Nz, which the jets never
+/// fire on) by `table` from the axis's nonlinearity with modulator `pwm`, and the jet levels
+/// per unit demand of all four.
+fn axis_tables(
+    mix: &Mixing,
+    rcs: &RcsLogic,
+    pwm: PulseWidthModulator,
+    mut table: impl FnMut(&RcsAxis) -> Result<DfTable, DescribingError>,
+) -> Result<(Vec<Option<DfTable>>, [f64; 4]), DescribingError> {
+    let kj = mix.kjmix.as_ref();
+    let mut tables = Vec::with_capacity(4);
+    let mut levels = [0.0; 4];
+    for (axis, level) in levels.iter_mut().enumerate() {
+        *level = jet_levels(kj, axis);
+        if axis == 3 {
+            tables.push(None);
+            continue;
+        }
+        let nl = RcsAxis::from_mats(
+            kj,
+            mix.jet_effect.as_ref(),
+            axis,
+            rcs.activation_threshold,
+            JetModel::Pwm(pwm),
+        )?;
+        tables.push(Some(table(&nl)?));
+    }
+    Ok((tables, levels))
 }
 
 /// N(a) of the RCS axes of a sampled controller whose jet modulators are tied to its
@@ -155,7 +165,6 @@ pub fn rcs_describing(
 /// is the one approximation: a pulse of width u·T at the start of the sample instead of a
 /// held level u, a timing error below T/2 that the ZOH phase of L already bounds.) The
 /// search runs up to `freq_max_rad_s`, which the caller keeps below the Nyquist frequency.
-#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 pub fn rcs_describing_sampled(
     mix: &Mixing,
     rcs: &RcsLogic,
@@ -171,27 +180,9 @@ pub fn rcs_describing_sampled(
         rcs.pwm_min_on_time_s / sample_period_s,
         grid,
     )?;
-    let mut tables = Vec::with_capacity(4);
-    let mut levels = [0.0; 4];
-    for axis in 0..4 {
-        levels[axis] = jet_levels(kj.as_ref(), axis);
-        if axis == 3 {
-            tables.push(None);
-            continue;
-        }
-        let nl = RcsAxis::from_mats(
-            kj.as_ref(),
-            mix.jet_effect.as_ref(),
-            axis,
-            rcs.activation_threshold,
-            JetModel::Pwm(pwm),
-        )?;
-        tables.push(Some(DfTable::from_static(
-            &nl,
-            amps.clone(),
-            &QuadratureOptions::default(),
-        )?));
-    }
+    let (tables, levels) = axis_tables(mix, rcs, pwm, |nl| {
+        DfTable::from_static(nl, amps.clone(), &QuadratureOptions::default())
+    })?;
     let f_lo = grid.freq_range_rad_s.0;
     let f_hi = grid.freq_range_rad_s.1.min(freq_max_rad_s);
     if f_hi.is_nan() || f_lo.is_nan() || f_hi <= f_lo {

@@ -1036,52 +1036,23 @@ pub fn analyze_case_z_with_df(
             });
         }
     }
-    let mut limit_cycles = Vec::new();
-    if let Some(df) = df {
-        let df = df.below(0.95 * w_nyq);
-        let mut scans: [Option<Option<Vec<c64>>>; 4] = [None, None, None, None];
-        let knots = crate::limitcycle::spline_knots(&df, &grid)?;
-        for cfg in [Config::RcsOnly, Config::Blended] {
-            let closed = cfg.loops();
-            for &lp in closed.iter().filter(|l| l.is_rcs()) {
-                let others: Vec<usize> = closed
-                    .iter()
-                    .map(|c| c.index())
-                    .filter(|&c| c != lp.index())
-                    .collect();
-                let mut f = |w: f64| {
-                    let k = match index.get(&w.to_bits()) {
-                        Some(&k) => k,
-                        None => {
-                            values.push(model.loop_matrix(w));
-                            index.insert(w.to_bits(), values.len() - 1);
-                            values.len() - 1
-                        }
-                    };
-                    schur_loop(&values[k], lp.index(), &others)
-                };
-                let axis = lp.index();
-                if scans[axis].is_none() {
-                    scans[axis] = Some(crate::limitcycle::scan_values(&df, axis)?);
-                }
-                let scan = scans[axis].as_ref().and_then(|s| s.as_deref());
-                // Searched on a spline of L through the grid, polished on the exact L.
-                let knots: Vec<(f64, c64)> = knots.iter().map(|&w| (w, f(w))).collect();
-                let result = match crate::limitcycle::LogSpline::new(knots) {
-                    Some(spline) => {
-                        crate::limitcycle::check_loop_polished(&df, axis, scan, &mut f, &spline)?
+    let limit_cycles = match df {
+        Some(df) => {
+            let df = df.below(0.95 * w_nyq);
+            crate::analysis::rcs_limit_cycles(&df, &grid, &mut |w, lp, others| {
+                let k = match index.get(&w.to_bits()) {
+                    Some(&k) => k,
+                    None => {
+                        values.push(model.loop_matrix(w));
+                        index.insert(w.to_bits(), values.len() - 1);
+                        values.len() - 1
                     }
-                    None => crate::limitcycle::check_loop_with_scan(&df, axis, scan, &mut f)?,
                 };
-                limit_cycles.push(LimitCycleRow {
-                    config: cfg,
-                    lp,
-                    result,
-                    jet_levels_per_demand: df.jet_levels_per_demand[axis],
-                });
-            }
+                schur_loop(&values[k], lp, others)
+            })?
         }
-    }
+        None => Vec::new(),
+    };
     Ok(ZCaseAnalysis {
         opts: zopts.clone(),
         eigen,
