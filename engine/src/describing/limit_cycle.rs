@@ -191,14 +191,7 @@ where
     L: FnMut(f64) -> c64,
     N: FnMut(f64, f64) -> c64,
 {
-    let expected = options.amplitude_points * options.freq_points;
-    if scan_df.len() != expected {
-        return Err(DescribingError::DimensionMismatch {
-            what: "scan-grid describing-function values",
-            expected: expected.to_string(),
-            got: scan_df.len().to_string(),
-        });
-    }
+    check_scan_len(scan_df, options)?;
     find_limit_cycles_impl(loop_tf, df, Some(scan_df), options)
 }
 
@@ -281,14 +274,7 @@ where
     N: Fn(f64, f64) -> c64,
 {
     options.validate()?;
-    let expected = options.amplitude_points * options.freq_points;
-    if scan_df.len() != expected {
-        return Err(DescribingError::DimensionMismatch {
-            what: "scan-grid describing-function values",
-            expected: expected.to_string(),
-            got: scan_df.len().to_string(),
-        });
-    }
+    check_scan_len(scan_df, options)?;
     let (_, freqs) = scan_nodes(options)?;
     let exact_at_nodes: Vec<(u64, c64)> = freqs.iter().map(|&w| (w.to_bits(), exact(w))).collect();
     // Stage 1: the search on the interpolant (exact at the scan nodes).
@@ -362,6 +348,19 @@ where
         df_gain_margin_db: Some(gain),
         df_phase_margin_deg: Some(phase),
     })
+}
+
+/// `scan_df` must hold one value per scan node.
+fn check_scan_len(scan_df: &[c64], options: &LimitCycleOptions) -> Result<(), DescribingError> {
+    let expected = options.amplitude_points * options.freq_points;
+    if scan_df.len() != expected {
+        return Err(DescribingError::DimensionMismatch {
+            what: "scan-grid describing-function values",
+            expected: expected.to_string(),
+            got: scan_df.len().to_string(),
+        });
+    }
+    Ok(())
 }
 
 /// Wraps an angle into `(−π, π]` (the convention of the linear margins).
