@@ -59,6 +59,10 @@ fn z_sweep_tables_carry_the_domain_and_equal_analyze() {
     assert_eq!(manifest["analysis"]["domain"], "z");
     assert_eq!(manifest["analysis"]["modulators"], "sampling");
 
+    // re, im = ln z / T against DuckDB's own ln(sqrt(|z|²)) and atan2: relative, with a floor
+    // of 1 rad/s, because DuckDB's formula for ln|z| near |z| = 1 (a slow eigenvalue) carries
+    // an absolute error of about ε/T ≈ 5e-15 rad/s, which a smaller floor would turn into a
+    // relative one; a formula error (log base, missing 1/T, wrong branch) is O(1) either way.
     let r = duckdb(
         &out,
         &[
@@ -68,8 +72,8 @@ fn z_sweep_tables_carry_the_domain_and_equal_analyze() {
             "SELECT count(*) AS n, max(abs(sample_period_s - \"sampling.period_s\")) AS d, \
              count(*) FILTER (WHERE status = 'ok') AS ok FROM cases",
             "SELECT count(*) AS n, count(z_re) AS with_z, \
-             max(abs(e.re - ln(sqrt(z_re * z_re + z_im * z_im)) / c.sample_period_s) / greatest(abs(e.re), 1e-3)) AS d_re, \
-             max(abs(e.im - atan2(z_im, z_re) / c.sample_period_s) / greatest(abs(e.im), 1e-3)) AS d_im \
+             max(abs(e.re - ln(sqrt(z_re * z_re + z_im * z_im)) / c.sample_period_s) / greatest(abs(e.re), 1.0)) AS d_re, \
+             max(abs(e.im - atan2(z_im, z_re) / c.sample_period_s) / greatest(abs(e.im), 1.0)) AS d_im \
              FROM eigenvalues e JOIN cases c USING (case_id) WHERE z_re * z_re + z_im * z_im > 0",
             "SELECT count(*) AS n FROM limit_cycles",
         ],

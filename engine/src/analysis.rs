@@ -557,8 +557,6 @@ pub(crate) fn rcs_limit_cycles(
     grid: &[f64],
     loop_at: &mut dyn FnMut(f64, usize, &[usize]) -> c64,
 ) -> Result<Vec<LimitCycleRow>, crate::describing::DescribingError> {
-    // N at the scan nodes, per axis, shared by both configurations.
-    let mut scans: [Option<Option<Vec<c64>>>; 4] = [None, None, None, None];
     let knots = crate::limitcycle::spline_knots(df, grid)?;
     let mut rows = Vec::with_capacity(8);
     for cfg in [Config::RcsOnly, Config::Blended] {
@@ -571,10 +569,7 @@ pub(crate) fn rcs_limit_cycles(
                 .collect();
             let mut f = |w: f64| loop_at(w, lp.index(), &others);
             let axis = lp.index();
-            if scans[axis].is_none() {
-                scans[axis] = Some(crate::limitcycle::scan_values(df, axis)?);
-            }
-            let scan = scans[axis].as_ref().and_then(|s| s.as_deref());
+            let scan = crate::limitcycle::scan_values(df, axis);
             let knots: Vec<(f64, c64)> = knots.iter().map(|&w| (w, f(w))).collect();
             let result = match crate::limitcycle::LogSpline::new(knots) {
                 Some(spline) => {

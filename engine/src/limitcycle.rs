@@ -14,7 +14,7 @@ use faer::c64;
 use crate::describing::{
     find_limit_cycles, find_limit_cycles_polished, find_limit_cycles_with_scan, jets_in_group,
     log_spaced, scan_nodes, DescribingError, DfTable, JetModel, LimitCycleOptions,
-    LimitCycleResult, PeriodicDfOptions, PulseWidthModulator, QuadratureOptions, RcsAxis,
+    LimitCycleResult, PeriodicDfOptions, PulseWidthModulator, QuadratureOptions, RcsAxis, ScanDf,
 };
 use crate::plant::Mixing;
 use crate::vehicle::RcsLogic;
@@ -29,6 +29,8 @@ pub struct RcsDescribing {
     pub freq_range_rad_s: (f64, f64),
     /// |2·KJmix[g, axis]|·jets_g per group: demand → jet levels at the peak of a cycle.
     pub jet_levels_per_demand: [f64; 4],
+    /// N of each table at the nodes of the limit-cycle scan, shared by every loop and case.
+    scans: Vec<Option<ScanDf>>,
 }
 
 /// How densely to tabulate N(a, ω).
@@ -117,12 +119,14 @@ pub fn rcs_describing(
         let mut elem = nl.pwm().expect("PWM jet model");
         DfTable::from_sampled(&mut elem, amps.clone(), freqs.clone(), &opts)
     })?;
-    Ok(RcsDescribing {
+    RcsDescribing {
         tables,
         amplitude_range: (amps[0], amps[amps.len() - 1]),
         freq_range_rad_s: grid.freq_range_rad_s,
         jet_levels_per_demand: levels,
-    })
+        scans: Vec::new(),
+    }
+    .with_scans()
 }
 
 /// The table of each rotational axis (roll, pitch, yaw; `None` for Nz, which the jets never
@@ -191,21 +195,39 @@ pub fn rcs_describing_sampled(
             format!("the search band ({f_lo}, {f_hi}) rad/s is empty"),
         ));
     }
-    Ok(RcsDescribing {
+    RcsDescribing {
         tables,
         amplitude_range: (amps[0], amps[amps.len() - 1]),
         freq_range_rad_s: (f_lo, f_hi),
         jet_levels_per_demand: levels,
-    })
+        scans: Vec::new(),
+    }
+    .with_scans()
 }
 
 impl RcsDescribing {
     /// The same tables searched only up to `w_max` (below a discrete loop's Nyquist
     /// frequency, where L(e^{jωT}) is periodic and the tan(ωT/2) map is singular).
-    pub fn below(&self, w_max: f64) -> RcsDescribing {
+    pub fn below(&self, w_max: f64) -> Result<RcsDescribing, DescribingError> {
         let mut d = self.clone();
         d.freq_range_rad_s.1 = d.freq_range_rad_s.1.min(w_max);
-        d
+        d.with_scans()
+    }
+
+    /// With N tabulated at the scan nodes of the current search region.
+    fn with_scans(mut self) -> Result<RcsDescribing, DescribingError> {
+        let options = scan_options(&self);
+        let (amplitudes, freqs) = scan_nodes(&options)?;
+        self.scans = self
+            .tables
+            .iter()
+            .map(|t| {
+                t.as_ref()
+                    .map(|t| ScanDf::new(t.interpolate_grid(&amplitudes, &freqs), &options))
+                    .transpose()
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(self)
     }
 }
 
@@ -237,12 +259,8 @@ fn scan_options(df: &RcsDescribing) -> LimitCycleOptions {
 
 /// N(a, ω) of `axis` at the nodes of [`check_loop`]'s scan grid (`None` for an axis the jets
 /// never fire on), for [`check_loop_with_scan`]: every loop seen through one axis shares it.
-pub fn scan_values(df: &RcsDescribing, axis: usize) -> Result<Option<Vec<c64>>, DescribingError> {
-    let Some(table) = &df.tables[axis] else {
-        return Ok(None);
-    };
-    let (amplitudes, freqs) = scan_nodes(&scan_options(df))?;
-    Ok(Some(table.interpolate_grid(&amplitudes, &freqs)))
+pub fn scan_values(df: &RcsDescribing, axis: usize) -> Option<&ScanDf> {
+    df.scans.get(axis).and_then(Option::as_ref)
 }
 
 /// A natural cubic spline of a complex function of ω in ln ω (real and imaginary parts
@@ -311,7 +329,7 @@ impl LogSpline {
 pub fn check_loop_polished(
     df: &RcsDescribing,
     axis: usize,
-    scan: Option<&[c64]>,
+    scan: Option<&ScanDf>,
     l: &mut dyn FnMut(f64) -> c64,
     approx: &LogSpline,
 ) -> Result<LimitCycleResult, DescribingError> {
@@ -344,7 +362,7 @@ pub fn spline_knots(df: &RcsDescribing, grid: &[f64]) -> Result<Vec<f64>, Descri
 pub fn check_loop_with_scan(
     df: &RcsDescribing,
     axis: usize,
-    scan: Option<&[c64]>,
+    scan: Option<&ScanDf>,
     l: &mut dyn FnMut(f64) -> c64,
 ) -> Result<LimitCycleResult, DescribingError> {
     match (&df.tables[axis], scan) {

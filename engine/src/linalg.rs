@@ -1,4 +1,5 @@
-//! Small dense helpers shared by the model builders (3-vectors, 3×3 matrices, pseudo-inverse).
+//! Small dense helpers shared by the model builders (3-vectors, 3×3 matrices, pseudo-inverse)
+//! and the eigenvalue solver of the analyses.
 
 use faer::Mat;
 
@@ -103,7 +104,56 @@ pub fn right_pseudo_inverse(b: &Mat<f64>) -> Option<Mat<f64>> {
     }))
 }
 
-/// Eigenvalues of a real square matrix by Hessenberg reduction and the unblocked Francis
+/// Balances `a` in place by a diagonal similarity D⁻¹AD with powers of 2 (exact in floating
+/// point; B. N. Parlett and C. Reinsch, "Balancing a matrix for calculation of eigenvalues and
+/// eigenvectors", Numer. Math. 13, 1969; LAPACK `dgebal`'s scaling, as numpy's `eigvals` does
+/// it): each state's row and column norms are brought within a factor 2 of each other. The
+/// model mixes states of very different scale (rigid-body angles, flex coordinates, actuator
+/// and Padé states), and QR then converges in fewer sweeps and to a smaller backward error.
+pub fn balance(a: &mut Mat<f64>) {
+    let n = a.nrows();
+    const RADIX: f64 = 2.0;
+    // A pass that changes nothing ends it; 100 passes bound it whatever the data.
+    for _ in 0..100 {
+        let mut done = true;
+        for i in 0..n {
+            let (mut c, mut r) = (0.0f64, 0.0f64);
+            for j in 0..n {
+                if j != i {
+                    c += a[(j, i)].abs();
+                    r += a[(i, j)].abs();
+                }
+            }
+            if !(c > 0.0 && r > 0.0 && c.is_finite() && r.is_finite()) {
+                continue;
+            }
+            let s = c + r;
+            let mut f = 1.0;
+            while c < r / RADIX {
+                f *= RADIX;
+                c *= RADIX * RADIX;
+            }
+            while c > r * RADIX {
+                f /= RADIX;
+                c /= RADIX * RADIX;
+            }
+            if (c + r) / f < 0.95 * s {
+                done = false;
+                for j in 0..n {
+                    a[(i, j)] /= f;
+                }
+                for j in 0..n {
+                    a[(j, i)] *= f;
+                }
+            }
+        }
+        if done {
+            break;
+        }
+    }
+}
+
+/// Eigenvalues of a real square matrix by balancing ([`balance`]), Hessenberg reduction and the unblocked Francis
 /// double-shift QR (LAPACK's `dlahqr` as faer implements it), which gives up with
 /// `NoConvergence` after 30·max(10, n) iterations. faer's default path for n ≥ 75 uses
 /// aggressive early deflation, whose eigenvalue-ordering loop was seen to cycle forever on
@@ -128,6 +178,9 @@ pub fn eigenvalues(
             }
         }
     }
+    let mut balanced = a.to_owned();
+    balance(&mut balanced);
+    let a = balanced.as_ref();
     let mut params: EvdParams = faer::Auto::<f64>::auto();
     params.schur.blocking_threshold = usize::MAX;
     let params = Spec::new(params);

@@ -1038,8 +1038,16 @@ pub fn analyze_case_z_with_df(
     }
     let limit_cycles = match df {
         Some(df) => {
-            let df = df.below(0.95 * w_nyq);
-            crate::analysis::rcs_limit_cycles(&df, &grid, &mut |w, lp, others| {
+            // Searched below the Nyquist frequency; the scan is rebuilt only when that cuts
+            // the tables' band.
+            let cut;
+            let df = if df.freq_range_rad_s.1 <= 0.95 * w_nyq {
+                df
+            } else {
+                cut = df.below(0.95 * w_nyq)?;
+                &cut
+            };
+            crate::analysis::rcs_limit_cycles(df, &grid, &mut |w, lp, others| {
                 let k = match index.get(&w.to_bits()) {
                     Some(&k) => k,
                     None => {

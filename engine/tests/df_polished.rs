@@ -49,9 +49,9 @@ fn polished_search_equals_the_exact_search() {
                     .map(|c| c.index())
                     .filter(|&c| c != lp.index())
                     .collect();
-                let scan = scan_values(&df, lp.index()).unwrap();
+                let scan = scan_values(&df, lp.index());
                 let mut f = |w: f64| schur_loop(&p.model.loop_matrix(w), lp.index(), &others);
-                exact.push(check_loop_with_scan(&df, lp.index(), scan.as_deref(), &mut f).unwrap());
+                exact.push(check_loop_with_scan(&df, lp.index(), scan, &mut f).unwrap());
             }
         }
         let a = p.finish(None, Some(&df)).unwrap();

@@ -2,9 +2,11 @@
 //! describing-function gain/phase margins.
 
 use super::{invalid, DescribingError};
+use crate::analysis::FreqHasher;
 use faer::c64;
 use std::collections::HashMap;
 use std::f64::consts::PI;
+use std::hash::BuildHasherDefault;
 
 /// Search region and numerical settings of [`find_limit_cycles`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -184,7 +186,7 @@ pub fn scan_nodes(options: &LimitCycleOptions) -> Result<(Vec<f64>, Vec<f64>), D
 pub fn find_limit_cycles_with_scan<L, N>(
     loop_tf: L,
     df: N,
-    scan_df: &[c64],
+    scan_df: &ScanDf,
     options: &LimitCycleOptions,
 ) -> Result<LimitCycleResult, DescribingError>
 where
@@ -197,8 +199,8 @@ where
 
 fn find_limit_cycles_impl<L, N>(
     loop_tf: L,
-    df: N,
-    scan_df: Option<&[c64]>,
+    mut df: N,
+    scan_df: Option<&ScanDf>,
     options: &LimitCycleOptions,
 ) -> Result<LimitCycleResult, DescribingError>
 where
@@ -206,6 +208,20 @@ where
     N: FnMut(f64, f64) -> c64,
 {
     options.validate()?;
+    let own;
+    let scan_df = match scan_df {
+        Some(s) => s,
+        None => {
+            let (amps, freqs) = scan_nodes(options)?;
+            let values = amps
+                .iter()
+                .flat_map(|&a| freqs.iter().map(move |&w| (a, w)))
+                .map(|(a, w)| df(a, w))
+                .collect();
+            own = ScanDf::new(values, options)?;
+            &own
+        }
+    };
     let mut solver = Solver::new(loop_tf, df, options);
     solver.scan(scan_df);
     let cycles = solver.solve_roots();
@@ -218,11 +234,11 @@ where
         });
     }
     let gain = solver
-        .margin(gain_constraint, gain_sign, gain_objective)
+        .margin(NEGATIVE_REAL)
         .map(|g| -20.0 * g.norm().log10())
         .unwrap_or(f64::INFINITY);
     let phase = solver
-        .margin(phase_constraint, phase_sign, phase_objective)
+        .margin(UNIT_CIRCLE)
         .map(|g| wrap_pi(g.arg() + PI).to_degrees())
         .unwrap_or(f64::INFINITY);
     Ok(LimitCycleResult {
@@ -265,7 +281,7 @@ pub fn find_limit_cycles_polished<L, A, N>(
     mut exact: L,
     approx: A,
     df: N,
-    scan_df: &[c64],
+    scan_df: &ScanDf,
     options: &LimitCycleOptions,
 ) -> Result<LimitCycleResult, DescribingError>
 where
@@ -275,23 +291,24 @@ where
 {
     options.validate()?;
     check_scan_len(scan_df, options)?;
-    let (_, freqs) = scan_nodes(options)?;
-    let exact_at_nodes: Vec<(u64, c64)> = freqs.iter().map(|&w| (w.to_bits(), exact(w))).collect();
+    let exact_at_nodes: Vec<(u64, c64)> = (scan_df.freqs.iter())
+        .map(|&w| (w.to_bits(), exact(w)))
+        .collect();
     // Stage 1: the search on the interpolant (exact at the scan nodes).
     let mut a = Solver::new(approx, &df, options);
     a.l_cache.extend(exact_at_nodes.iter().copied());
-    a.scan(Some(scan_df));
+    a.scan(scan_df);
     let starts = a.newton_starts();
     let approx_roots = a.roots_from(&starts);
     let approx_gain = approx_roots
         .is_empty()
-        .then(|| a.margin_point(gain_constraint, gain_sign, gain_objective))
+        .then(|| a.margin_point(NEGATIVE_REAL))
         .flatten();
     let approx_phase = approx_roots
         .is_empty()
-        .then(|| a.margin_point(phase_constraint, phase_sign, phase_objective))
+        .then(|| a.margin_point(UNIT_CIRCLE))
         .flatten();
-    let grid = std::mem::take(&mut a.grid);
+    let grid = a.grid.take();
     drop(a);
 
     // Stage 2: polish on the exact L.
@@ -323,23 +340,20 @@ where
             df_phase_margin_deg: None,
         });
     }
-    let mut polish = |found: Option<(Point, c64)>,
-                      constraint: fn(c64) -> f64,
-                      sign: fn(c64) -> i8,
-                      objective: fn(c64) -> f64| {
+    let mut polish = |found: Option<(Point, c64)>, curve: Curve| {
         // No crossing on the interpolant: none on the exact L either, unless the two differ
         // near a node; the exact search settles it.
         let Some((x, _)) = found else {
-            return b.margin_point(constraint, sign, objective).map(|m| m.1);
+            return b.margin_point(curve).map(|m| m.1);
         };
-        b.project_on_curve(x, constraint)
+        b.project_on_curve(x, curve.constraint)
             .map(|p| p.1)
-            .or_else(|| b.margin_point(constraint, sign, objective).map(|m| m.1))
+            .or_else(|| b.margin_point(curve).map(|m| m.1))
     };
-    let gain = polish(approx_gain, gain_constraint, gain_sign, gain_objective)
+    let gain = polish(approx_gain, NEGATIVE_REAL)
         .map(|g| -20.0 * g.norm().log10())
         .unwrap_or(f64::INFINITY);
-    let phase = polish(approx_phase, phase_constraint, phase_sign, phase_objective)
+    let phase = polish(approx_phase, UNIT_CIRCLE)
         .map(|g| wrap_pi(g.arg() + PI).to_degrees())
         .unwrap_or(f64::INFINITY);
     Ok(LimitCycleResult {
@@ -350,17 +364,280 @@ where
     })
 }
 
-/// `scan_df` must hold one value per scan node.
-fn check_scan_len(scan_df: &[c64], options: &LimitCycleOptions) -> Result<(), DescribingError> {
-    let expected = options.amplitude_points * options.freq_points;
-    if scan_df.len() != expected {
+/// `scan_df` must be tabulated on the scan grid of `options`.
+fn check_scan_len(scan_df: &ScanDf, options: &LimitCycleOptions) -> Result<(), DescribingError> {
+    if (scan_df.amplitude_points, scan_df.freq_points)
+        != (options.amplitude_points, options.freq_points)
+    {
         return Err(DescribingError::DimensionMismatch {
             what: "scan-grid describing-function values",
-            expected: expected.to_string(),
-            got: scan_df.len().to_string(),
+            expected: format!("{} × {}", options.amplitude_points, options.freq_points),
+            got: format!("{} × {}", scan_df.amplitude_points, scan_df.freq_points),
         });
     }
     Ok(())
+}
+
+/// Scan-grid rows per block of [`ScanDf`]'s bounds.
+const BOUND_ROWS: usize = 16;
+
+/// The describing function at the nodes of a scan grid ([`scan_nodes`]), amplitude-major,
+/// with bounds of N over blocks of [`BOUND_ROWS`] + 1 consecutive rows in each column.
+/// Built once per nonlinearity; every loop searched through it multiplies the bounds by its
+/// L at the column and visits only the blocks where a sign change, a Newton start or a
+/// margin-curve crossing can lie — a few percent of the grid — with the same result as a
+/// visit of every node.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanDf {
+    values: Vec<c64>,
+    amplitude_points: usize,
+    freq_points: usize,
+    /// The scan frequencies (columns).
+    freqs: Vec<f64>,
+    /// Per (block, column), block-major.
+    bounds: Vec<DfBounds>,
+    /// `false`: every block is visited (see [`ScanDf::visiting_every_node`]).
+    cull: bool,
+}
+
+/// Bounds of N over one block of one scan column: the box of its finite nonzero values
+/// (empty, `lo > hi`, when there are none) and the range of |N| over its finite values.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct DfBounds {
+    re: (f64, f64),
+    im: (f64, f64),
+    abs: (f64, f64),
+}
+
+const EMPTY: (f64, f64) = (f64::INFINITY, f64::NEG_INFINITY);
+
+impl ScanDf {
+    /// `values[i·freq_points + j]` = N(a_i, ω_j) at the nodes of [`scan_nodes`]`(options)`.
+    pub fn new(values: Vec<c64>, options: &LimitCycleOptions) -> Result<ScanDf, DescribingError> {
+        let (na, nw) = (options.amplitude_points, options.freq_points);
+        if values.len() != na * nw || na < 2 || nw < 1 {
+            return Err(DescribingError::DimensionMismatch {
+                what: "scan-grid describing-function values",
+                expected: (na * nw).to_string(),
+                got: values.len().to_string(),
+            });
+        }
+        let blocks = block_count(na);
+        let mut bounds = Vec::with_capacity(blocks * nw);
+        for b in 0..blocks {
+            let rows = b * BOUND_ROWS..=((b + 1) * BOUND_ROWS).min(na - 1);
+            for j in 0..nw {
+                let mut d = DfBounds {
+                    re: EMPTY,
+                    im: EMPTY,
+                    abs: EMPTY,
+                };
+                for i in rows.clone() {
+                    let n = values[i * nw + j];
+                    if !(n.re.is_finite() && n.im.is_finite()) {
+                        continue;
+                    }
+                    let m = n.norm();
+                    d.abs = (d.abs.0.min(m), d.abs.1.max(m));
+                    if n.re != 0.0 || n.im != 0.0 {
+                        d.re = (d.re.0.min(n.re), d.re.1.max(n.re));
+                        d.im = (d.im.0.min(n.im), d.im.1.max(n.im));
+                    }
+                }
+                bounds.push(d);
+            }
+        }
+        Ok(ScanDf {
+            values,
+            amplitude_points: na,
+            freq_points: nw,
+            freqs: scan_nodes(options)?.1,
+            bounds,
+            cull: true,
+        })
+    }
+
+    /// The same values, with every node visited by the searches: the reference that the
+    /// bounded visit must reproduce exactly.
+    pub fn visiting_every_node(mut self) -> ScanDf {
+        self.cull = false;
+        self
+    }
+
+    /// N at the scan nodes, amplitude-major.
+    pub fn values(&self) -> &[c64] {
+        &self.values
+    }
+}
+
+fn block_count(amplitude_points: usize) -> usize {
+    (amplitude_points - 1).div_ceil(BOUND_ROWS).max(1)
+}
+
+/// Bounds of `L·N` over one block of one column, widened by far more than the rounding of
+/// the products, so that every node value computed there lies inside.
+#[derive(Debug, Clone, Copy)]
+struct LoopGainBounds {
+    re: (f64, f64),
+    im: (f64, f64),
+    abs: (f64, f64),
+}
+
+impl LoopGainBounds {
+    const EMPTY: LoopGainBounds = LoopGainBounds {
+        re: EMPTY,
+        im: EMPTY,
+        abs: EMPTY,
+    };
+
+    fn of(l: c64, n: &DfBounds) -> LoopGainBounds {
+        if !(l.re.is_finite() && l.im.is_finite()) || n.abs.0 > n.abs.1 {
+            // Every node of the block is non-finite (L is) or has no finite N.
+            return LoopGainBounds::EMPTY;
+        }
+        const WIDEN: f64 = 1e-12;
+        let scale = |s: f64, (lo, hi): (f64, f64)| {
+            let (a, b) = (s * lo, s * hi);
+            (a.min(b), a.max(b))
+        };
+        let sum = |(a, b): (f64, f64), (c, d): (f64, f64)| (a + c, b + d);
+        let widen = |(lo, hi): (f64, f64), by: f64| {
+            if lo.is_nan() || hi.is_nan() || by.is_nan() {
+                (f64::NEG_INFINITY, f64::INFINITY)
+            } else {
+                (lo - by, hi + by)
+            }
+        };
+        let (re, im) = if n.re.0 > n.re.1 {
+            (EMPTY, EMPTY)
+        } else {
+            let big =
+                n.re.0
+                    .abs()
+                    .max(n.re.1.abs())
+                    .max(n.im.0.abs())
+                    .max(n.im.1.abs());
+            let by = WIDEN * (l.re.abs() + l.im.abs()) * big;
+            (
+                widen(sum(scale(l.re, n.re), scale(-l.im, n.im)), by),
+                widen(sum(scale(l.re, n.im), scale(l.im, n.re)), by),
+            )
+        };
+        let m = l.norm();
+        let abs = widen((m * n.abs.0, m * n.abs.1), WIDEN * m * n.abs.1);
+        LoopGainBounds { re, im, abs }
+    }
+
+    fn union(self, o: LoopGainBounds) -> LoopGainBounds {
+        let u = |(a, b): (f64, f64), (c, d): (f64, f64)| (a.min(c), b.max(d));
+        LoopGainBounds {
+            re: u(self.re, o.re),
+            im: u(self.im, o.im),
+            abs: u(self.abs, o.abs),
+        }
+    }
+}
+
+/// Whether `range` meets `[lo, hi]` (a NaN bound meets everything).
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // negations that let NaN through
+fn meets((a, b): (f64, f64), lo: f64, hi: f64) -> bool {
+    !(a > hi) && !(b < lo)
+}
+
+/// Which searches a block of the scan may hold anything for: Newton starts, crossings of
+/// the curve `L·N` negative real (gain margin), crossings of `|L·N| = 1` (phase margin).
+const BLOCK_STARTS: u8 = 1;
+const BLOCK_NEGATIVE_REAL: u8 = 2;
+const BLOCK_UNIT_CIRCLE: u8 = 4;
+
+/// `L·N` on the scan grid: L at the scan columns, N from a [`ScanDf`], and per (block,
+/// column) what the block's cells and edges towards the next column may hold.
+struct Grid<'s> {
+    df: &'s ScanDf,
+    l: Vec<c64>,
+    blocks: usize,
+    flags: Vec<u8>,
+}
+
+impl<'s> Grid<'s> {
+    fn new(df: &'s ScanDf, l: Vec<c64>) -> Grid<'s> {
+        let (na, nw) = (df.amplitude_points, df.freq_points);
+        let blocks = block_count(na);
+        let mut flags = Vec::with_capacity(blocks * nw);
+        for b in 0..blocks {
+            let col = |j: usize| LoopGainBounds::of(l[j], &df.bounds[b * nw + j]);
+            let mut here = col(0);
+            for j in 0..nw {
+                let next = if j + 1 < nw {
+                    col(j + 1)
+                } else {
+                    LoopGainBounds::EMPTY
+                };
+                // A cell or an edge from column j reaches column j + 1.
+                let u = here.union(next);
+                let mut f = if df.cull { 0 } else { u8::MAX };
+                // Cells whose Re and Im of 1 + L·N change sign, and nodes with
+                // |Re|, |Im| of 1 + L·N below NEAR_ZERO.
+                if meets(u.re, -1.0 - NEAR_ZERO, -1.0 + NEAR_ZERO)
+                    && meets(u.im, -NEAR_ZERO, NEAR_ZERO)
+                {
+                    f |= BLOCK_STARTS;
+                }
+                if meets(u.im, 0.0, 0.0) {
+                    f |= BLOCK_NEGATIVE_REAL;
+                }
+                if meets(u.abs, 1.0, 1.0) {
+                    f |= BLOCK_UNIT_CIRCLE;
+                }
+                flags.push(f);
+                here = next;
+            }
+        }
+        Grid {
+            df,
+            l,
+            blocks,
+            flags,
+        }
+    }
+
+    fn at(&self, i: usize, j: usize) -> Option<c64> {
+        let g = self.l[j] * self.df.values[i * self.df.freq_points + j];
+        (g.re.is_finite() && g.im.is_finite()).then_some(g)
+    }
+
+    /// The nodes (i, j) whose cell, node and edges to (i + 1, j) and (i, j + 1) may hold
+    /// anything for the searches in `flag`, block by block (rows of each block in order).
+    fn nodes_that_may_hold(&self, flag: u8) -> Vec<Node> {
+        let (na, nw) = (self.df.amplitude_points, self.df.freq_points);
+        let mut nodes = Vec::new();
+        for b in 0..self.blocks {
+            // The rows whose block this is: its bounds also cover the next block's first
+            // row, which the cells and edges of its last row reach.
+            let end = if b + 1 == self.blocks {
+                na
+            } else {
+                (b + 1) * BOUND_ROWS
+            };
+            for j in 0..nw {
+                if self.flags[b * nw + j] & flag != 0 {
+                    nodes.extend((b * BOUND_ROWS..end).map(|i| (i, j)));
+                }
+            }
+        }
+        nodes
+    }
+}
+
+/// |z| by a square root where that cannot overflow or underflow (the searches evaluate it
+/// at every visited node; `hypot` is several times dearer), else by `hypot`.
+fn modulus(z: c64) -> f64 {
+    let m2 = z.re * z.re + z.im * z.im;
+    if m2 > 1e-290 && m2 < 1e290 {
+        m2.sqrt()
+    } else {
+        z.norm()
+    }
 }
 
 /// Wraps an angle into `(−π, π]` (the convention of the linear margins).
@@ -370,7 +647,7 @@ fn wrap_pi(x: f64) -> f64 {
 
 /// `L·N` is negative real where this is zero and `Re(L·N) < 0`.
 fn gain_constraint(g: c64) -> f64 {
-    let m = g.norm();
+    let m = modulus(g);
     if m > 0.0 {
         g.im / m
     } else {
@@ -395,15 +672,15 @@ fn gain_sign(g: c64) -> i8 {
 }
 
 fn gain_objective(g: c64) -> f64 {
-    if g.re < 0.0 && g.norm() > 0.0 {
-        g.norm().ln().abs()
+    if g.re < 0.0 && modulus(g) > 0.0 {
+        modulus(g).ln().abs()
     } else {
         f64::INFINITY
     }
 }
 
 fn phase_constraint(g: c64) -> f64 {
-    g.norm() - 1.0
+    modulus(g) - 1.0
 }
 
 /// Sign of [`phase_constraint`] where |L·N| is clearly away from 1 (by more than the
@@ -436,6 +713,33 @@ const MARGIN_CANDIDATES: usize = 3;
 /// constraints are `sin arg(L·N)` and `|L·N| − 1`, both O(1)).
 const CURVE_TOL: f64 = 1e-13;
 
+/// A margin curve: its constraint (zero on the curve), a cheap certain sign of it (0 where
+/// not certain, which lets the edge scan skip edges without a crossing before evaluating the
+/// constraint), the objective minimised along it, and the scan blocks that may hold it.
+#[derive(Clone, Copy)]
+struct Curve {
+    constraint: fn(c64) -> f64,
+    sign: fn(c64) -> i8,
+    objective: fn(c64) -> f64,
+    block: u8,
+}
+
+/// `L·N` negative real: the gain margin's curve.
+const NEGATIVE_REAL: Curve = Curve {
+    constraint: gain_constraint,
+    sign: gain_sign,
+    objective: gain_objective,
+    block: BLOCK_NEGATIVE_REAL,
+};
+
+/// `|L·N| = 1`: the phase margin's curve.
+const UNIT_CIRCLE: Curve = Curve {
+    constraint: phase_constraint,
+    sign: phase_sign,
+    objective: phase_objective,
+    block: BLOCK_UNIT_CIRCLE,
+};
+
 struct Solver<'o, L, N> {
     l: L,
     n: N,
@@ -444,12 +748,12 @@ struct Solver<'o, L, N> {
     bounds: [(f64, f64); 2],
     /// Grid spacing in `u` and `v`.
     step: [f64; 2],
-    /// `L·N` at grid nodes, amplitude-major; `None` where non-finite.
-    grid: Vec<Option<c64>>,
+    /// `L·N` on the scan grid (after [`scan`](Self::scan)).
+    grid: Option<Grid<'o>>,
     /// `L(jω)` by the bits of `ω`: `L` may be a solve of a large system,
     /// and Newton's amplitude steps, vertical grid edges and ω-independent
     /// curves revisit the same frequencies.
-    l_cache: HashMap<u64, c64>,
+    l_cache: HashMap<u64, c64, BuildHasherDefault<FreqHasher>>,
 }
 
 type Point = [f64; 2];
@@ -482,8 +786,8 @@ where
             options,
             bounds,
             step,
-            grid: Vec::new(),
-            l_cache: HashMap::new(),
+            grid: None,
+            l_cache: HashMap::default(),
         }
     }
 
@@ -503,7 +807,7 @@ where
     }
 
     fn at(&self, i: usize, j: usize) -> Option<c64> {
-        self.grid[i * self.options.freq_points + j]
+        self.grid.as_ref()?.at(i, j)
     }
 
     fn loop_tf(&mut self, w: f64) -> c64 {
@@ -518,27 +822,21 @@ where
         (g.re.is_finite() && g.im.is_finite()).then_some(g)
     }
 
-    /// `L·N` at the grid nodes; `N` from `scan_df` where given (see
-    /// [`find_limit_cycles_with_scan`]).
-    fn scan(&mut self, scan_df: Option<&[c64]>) {
-        let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
-        let mut grid = Vec::with_capacity(na * nw);
+    /// L at the scan columns, and the grid of `L·N` with N from `scan_df`.
+    fn scan(&mut self, scan_df: &'o ScanDf) {
+        let nw = self.options.freq_points;
         // A node's frequency depends on its column only.
-        let freqs: Vec<f64> = (0..nw).map(|j| self.node(0, j)[1].exp()).collect();
-        let l_values: Vec<c64> = freqs.iter().map(|&w| self.loop_tf(w)).collect();
-        let finite = |g: c64| (g.re.is_finite() && g.im.is_finite()).then_some(g);
-        for i in 0..na {
-            if let Some(n) = scan_df {
-                let row = &n[i * nw..(i + 1) * nw];
-                grid.extend(l_values.iter().zip(row).map(|(&l, &n)| finite(l * n)));
-            } else {
-                let a = self.node(i, 0)[0].exp();
-                for (&l, &w) in l_values.iter().zip(&freqs) {
-                    grid.push(finite(l * (self.n)(a, w)));
-                }
-            }
-        }
-        self.grid = grid;
+        let l_values: Vec<c64> = (0..nw)
+            .map(|j| self.loop_tf(self.node(0, j)[1].exp()))
+            .collect();
+        self.grid = Some(Grid::new(scan_df, l_values));
+    }
+
+    /// The nodes whose cell, node and edges may hold anything for `flag`, block by block.
+    fn nodes_that_may_hold(&self, flag: u8) -> Vec<Node> {
+        self.grid
+            .as_ref()
+            .map_or_else(Vec::new, |g| g.nodes_that_may_hold(flag))
     }
 
     fn in_region(&self, x: Point, slack: f64) -> bool {
@@ -569,7 +867,7 @@ where
         let mut f = 1.0 + self.loop_gain(x)?;
         for _ in 0..self.options.max_newton_iterations {
             let jac = self.jacobian(x)?;
-            if f.norm() <= tol {
+            if modulus(f) <= tol {
                 return self.in_region(x, 1e-12).then_some((x, jac));
             }
             // [P_u P_v; Q_u Q_v]·Δ = −[P; Q]
@@ -588,7 +886,7 @@ where
                 if self.in_region(xn, 0.1) {
                     if let Some(g) = self.loop_gain(xn) {
                         let fnew = 1.0 + g;
-                        if fnew.norm() < f.norm() {
+                        if modulus(fnew) < modulus(f) {
                             x = xn;
                             f = fnew;
                             accepted = true;
@@ -601,12 +899,12 @@ where
             if !accepted {
                 // Stagnation at the resolution of the function (e.g. a kink
                 // of a tabulated DF): accept a small residual.
-                return (f.norm() <= tol.sqrt() && self.in_region(x, 1e-12))
+                return (modulus(f) <= tol.sqrt() && self.in_region(x, 1e-12))
                     .then(|| self.jacobian(x).map(|j| (x, j)))
                     .flatten();
             }
         }
-        (f.norm() <= tol.sqrt() && self.in_region(x, 1e-12))
+        (modulus(f) <= tol.sqrt() && self.in_region(x, 1e-12))
             .then(|| self.jacobian(x).map(|j| (x, j)))
             .flatten()
     }
@@ -617,70 +915,75 @@ where
         cycles_of(roots)
     }
 
+    /// The centre of cell (i, j) if both parts of `1 + L·N` change sign over its corners.
+    fn cell_start(&self, i: usize, j: usize) -> Option<Point> {
+        let g = [
+            self.at(i, j)?,
+            self.at(i + 1, j)?,
+            self.at(i, j + 1)?,
+            self.at(i + 1, j + 1)?,
+        ];
+        // Nodes where the DF vanishes (inside a dead zone) have Im(1 + L·N) = 0
+        // identically; they say nothing about where Im changes sign and are left out.
+        let mut f = [c64::new(0.0, 0.0); 4];
+        let mut k = 0;
+        for g in g {
+            // |g| > 0 (g is finite).
+            if g.re != 0.0 || g.im != 0.0 {
+                f[k] = 1.0 + g;
+                k += 1;
+            }
+        }
+        if k < 2 {
+            return None;
+        }
+        let f = &f[..k];
+        let spans = |part: fn(&c64) -> f64| {
+            let lo = f.iter().map(part).fold(f64::INFINITY, f64::min);
+            let hi = f.iter().map(part).fold(f64::NEG_INFINITY, f64::max);
+            lo <= 0.0 && hi >= 0.0
+        };
+        (spans(|z| z.re) && spans(|z| z.im)).then(|| {
+            let (p, q) = (self.node(i, j), self.node(i + 1, j + 1));
+            [0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1])]
+        })
+    }
+
     /// Where Newton starts: cells where both parts of `1 + L·N` change sign, and grid
     /// nodes where `|1 + L·N|` has a small local minimum.
     fn newton_starts(&self) -> Vec<Point> {
         let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
-        let mut starts: Vec<Point> = Vec::new();
-        for i in 0..na - 1 {
-            for j in 0..nw - 1 {
-                let (Some(g00), Some(g10), Some(g01), Some(g11)) = (
-                    self.at(i, j),
-                    self.at(i + 1, j),
-                    self.at(i, j + 1),
-                    self.at(i + 1, j + 1),
-                ) else {
-                    continue;
-                };
-                // Nodes where the DF vanishes (inside a dead zone) have
-                // Im(1 + L·N) = 0 identically; they say nothing about where
-                // Im changes sign and are left out of the test.
-                let mut f = [c64::new(0.0, 0.0); 4];
-                let mut k = 0;
-                for g in [g00, g10, g01, g11] {
-                    // |g| > 0 (g is finite).
-                    if g.re != 0.0 || g.im != 0.0 {
-                        f[k] = 1.0 + g;
-                        k += 1;
-                    }
-                }
-                if k < 2 {
-                    continue;
-                }
-                let f = &f[..k];
-                let spans = |part: fn(&c64) -> f64| {
-                    let lo = f.iter().map(part).fold(f64::INFINITY, f64::min);
-                    let hi = f.iter().map(part).fold(f64::NEG_INFINITY, f64::max);
-                    lo <= 0.0 && hi >= 0.0
-                };
-                if spans(|z| z.re) && spans(|z| z.im) {
-                    let (p, q) = (self.node(i, j), self.node(i + 1, j + 1));
-                    starts.push([0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1])]);
+        // Found block by block, listed in row-major order.
+        let mut cells: Vec<(Node, Point)> = Vec::new();
+        let mut nodes: Vec<(Node, Point)> = Vec::new();
+        for (i, j) in self.nodes_that_may_hold(BLOCK_STARTS) {
+            if i + 1 < na && j + 1 < nw {
+                if let Some(x) = self.cell_start(i, j) {
+                    cells.push(((i, j), x));
                 }
             }
-        }
-        for i in 0..na {
-            for j in 0..nw {
-                let Some(g) = self.at(i, j) else { continue };
-                let z = 1.0 + g;
-                // |z| ≥ max(|Re z|, |Im z|), also in floating point.
-                if z.re.abs() >= NEAR_ZERO || z.im.abs() >= NEAR_ZERO {
-                    continue;
-                }
-                let r = z.norm();
-                if r >= NEAR_ZERO {
-                    continue;
-                }
-                let is_min = (i.saturating_sub(1)..=(i + 1).min(na - 1)).all(|ii| {
-                    (j.saturating_sub(1)..=(j + 1).min(nw - 1))
-                        .all(|jj| self.at(ii, jj).is_none_or(|h| (1.0 + h).norm() >= r))
-                });
-                if is_min {
-                    starts.push(self.node(i, j));
-                }
+            let Some(g) = self.at(i, j) else { continue };
+            let z = 1.0 + g;
+            // |z| ≥ max(|Re z|, |Im z|), also in floating point.
+            if z.re.abs() >= NEAR_ZERO || z.im.abs() >= NEAR_ZERO {
+                continue;
+            }
+            let r = modulus(z);
+            if r >= NEAR_ZERO {
+                continue;
+            }
+            let is_min = (i.saturating_sub(1)..=(i + 1).min(na - 1)).all(|ii| {
+                (j.saturating_sub(1)..=(j + 1).min(nw - 1))
+                    .all(|jj| self.at(ii, jj).is_none_or(|h| modulus(1.0 + h) >= r))
+            });
+            if is_min {
+                nodes.push(((i, j), self.node(i, j)));
             }
         }
-        starts
+        // Cells first, then nodes, each in row-major order (Newton runs from them in turn).
+        cells.sort_unstable_by_key(|c| c.0);
+        nodes.sort_unstable_by_key(|c| c.0);
+        cells.into_iter().chain(nodes).map(|c| c.1).collect()
     }
 
     /// Distinct roots (and the Jacobian there) found by Newton from `starts`.
@@ -763,61 +1066,48 @@ where
     /// region; returns `L·N` at the minimiser.
     /// `sign` is a cheap, certain sign of `constraint` (0 where not certain), which lets the
     /// edge scan skip the edges without a crossing before evaluating `constraint`.
-    fn margin(
-        &mut self,
-        constraint: fn(c64) -> f64,
-        sign: fn(c64) -> i8,
-        objective: fn(c64) -> f64,
-    ) -> Option<c64> {
-        self.margin_point(constraint, sign, objective).map(|b| b.1)
+    fn margin(&mut self, curve: Curve) -> Option<c64> {
+        self.margin_point(curve).map(|b| b.1)
     }
 
     /// [`margin`](Self::margin) with the minimiser `(ln a, ln ω)`.
-    fn margin_point(
-        &mut self,
-        constraint: fn(c64) -> f64,
-        sign: fn(c64) -> i8,
-        objective: fn(c64) -> f64,
-    ) -> Option<(Point, c64)> {
+    fn margin_point(&mut self, curve: Curve) -> Option<(Point, c64)> {
+        let Curve {
+            constraint,
+            sign,
+            objective,
+            block,
+        } = curve;
         let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
-        // 2: no value at the node.
-        let signs: Vec<i8> = self.grid.iter().map(|g| g.map_or(2, sign)).collect();
         // Edge crossings with an interpolated objective for ranking.
         // (estimated objective, node, neighbouring node)
         let mut crossings: Vec<(f64, Node, Node)> = Vec::new();
-        for i in 0..na {
-            for j in 0..nw {
-                let sp = signs[i * nw + j];
-                if sp == 2 {
+        for (i, j) in self.nodes_that_may_hold(block) {
+            let Some(gp) = self.at(i, j) else { continue };
+            let sp = sign(gp);
+            for (ii, jj) in [(i + 1, j), (i, j + 1)] {
+                if ii >= na || jj >= nw {
                     continue;
                 }
-                for (ii, jj) in [(i + 1, j), (i, j + 1)] {
-                    if ii >= na || jj >= nw {
-                        continue;
-                    }
-                    let sq = signs[ii * nw + jj];
-                    // Both constraints certainly of one sign: their product is positive.
-                    if sq == 2 || (sp != 0 && sp == sq) {
-                        continue;
-                    }
-                    let (Some(gp), Some(gq)) = (self.at(i, j), self.at(ii, jj)) else {
-                        continue;
-                    };
-                    let (cp, cq) = (constraint(gp), constraint(gq));
-                    if !(cp.is_finite() && cq.is_finite())
-                        || cp * cq > 0.0
-                        || (cp == 0.0 && cq == 0.0)
-                    {
-                        continue;
-                    }
-                    let t = if cp == cq { 0.5 } else { cp / (cp - cq) };
-                    let estimate =
-                        (1.0 - t) * objective(gp).min(1e300) + t * objective(gq).min(1e300);
-                    crossings.push((estimate, (i, j), (ii, jj)));
+                let Some(gq) = self.at(ii, jj) else { continue };
+                // Both constraints certainly of one sign: their product is positive.
+                if sp != 0 && sp == sign(gq) {
+                    continue;
                 }
+                let (cp, cq) = (constraint(gp), constraint(gq));
+                if !(cp.is_finite() && cq.is_finite()) || cp * cq > 0.0 || (cp == 0.0 && cq == 0.0)
+                {
+                    continue;
+                }
+                let t = if cp == cq { 0.5 } else { cp / (cp - cq) };
+                let estimate = (1.0 - t) * objective(gp).min(1e300) + t * objective(gq).min(1e300);
+                crossings.push((estimate, (i, j), (ii, jj)));
             }
         }
-        crossings.sort_by(|a, b| a.0.total_cmp(&b.0));
+        // By estimate; ties in row-major order of the edges (each node's edge along the
+        // amplitude first), whatever order the blocks were visited in.
+        let edge = |c: &(f64, Node, Node)| (c.1, c.2 .0 == c.1 .0);
+        crossings.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| edge(a).cmp(&edge(b))));
 
         let mut best: Option<(f64, Point, c64)> = None;
         let consider = |value: f64, x: Point, g: c64, best: &mut Option<(f64, Point, c64)>| {
@@ -1181,7 +1471,7 @@ mod tests {
         for k in [10.0, 40.0] {
             let o = opts();
             let (a, w) = scan_nodes(&o).unwrap();
-            let scan = table.interpolate_grid(&a, &w);
+            let scan = ScanDf::new(table.interpolate_grid(&a, &w), &o).unwrap();
             let direct = find_limit_cycles(type1(k), |a, w| table.interpolate(a, w), &o).unwrap();
             let scanned =
                 find_limit_cycles_with_scan(type1(k), |a, w| table.interpolate(a, w), &scan, &o)
@@ -1189,8 +1479,54 @@ mod tests {
             assert_eq!(direct, scanned, "K = {k}");
         }
         let o = opts();
+        assert!(ScanDf::new(Vec::new(), &o).is_err());
+        let mut other = opts();
+        other.freq_points += 1;
+        let (a, w) = scan_nodes(&other).unwrap();
+        let scan = ScanDf::new(table.interpolate_grid(&a, &w), &other).unwrap();
         assert!(
-            find_limit_cycles_with_scan(type1(1.0), |_, _| c64::new(1.0, 0.0), &[], &o).is_err()
+            find_limit_cycles_with_scan(type1(1.0), |_, _| c64::new(1.0, 0.0), &scan, &o).is_err()
+        );
+    }
+
+    /// The bounded scan visits only blocks that may hold a start or a margin-curve crossing;
+    /// visiting every node must give exactly the same result. Loops with and without cycles,
+    /// real and complex DFs, a dead zone (N = 0 rows), delays that wind L round the origin,
+    /// and L so large or small that the products leave the unit circle everywhere.
+    #[test]
+    fn bounded_scan_equals_a_visit_of_every_node() {
+        let dz = DeadZoneRelay::new(1.0, 0.1).unwrap();
+        let amps = log_spaced(1e-3, 10.0, 60).unwrap();
+        let freqs = log_spaced(0.1, 100.0, 12).unwrap();
+        let real = DfTable::tabulate(amps.clone(), freqs.clone(), |a, _| {
+            Ok(describing_function(&dz, a))
+        })
+        .unwrap();
+        let lagging = DfTable::tabulate(amps, freqs, |a, w| {
+            Ok(describing_function(&dz, a) * c64::from_polar(1.0, -0.3 * (1.0 + w).ln()))
+        })
+        .unwrap();
+        let o = opts();
+        let (a, w) = scan_nodes(&o).unwrap();
+        let mut searched = 0;
+        for table in [&real, &lagging] {
+            let scan = ScanDf::new(table.interpolate_grid(&a, &w), &o).unwrap();
+            let every = scan.clone().visiting_every_node();
+            for k in [1e-6, 0.05, 1.0, 4.0, 11.0, 40.0, 300.0, 1e9] {
+                for delay in [0.0, 0.05, 0.7] {
+                    let l = |w: f64| type1(k)(w) * c64::from_polar(1.0, -w * delay);
+                    let n = |a, w| table.interpolate(a, w);
+                    let bounded = find_limit_cycles_with_scan(l, n, &scan, &o).unwrap();
+                    let reference = find_limit_cycles_with_scan(l, n, &every, &o).unwrap();
+                    assert_eq!(bounded, reference, "K = {k}, delay {delay}");
+                    searched += usize::from(bounded.predicted);
+                }
+            }
+        }
+        // Both outcomes were exercised.
+        assert!(
+            searched > 5 && searched < 40,
+            "{searched} of 48 predicted a cycle"
         );
     }
 

@@ -79,7 +79,7 @@ pub use jets::{
 };
 pub use limit_cycle::{
     find_limit_cycles, find_limit_cycles_polished, find_limit_cycles_with_scan, scan_nodes,
-    LimitCycle, LimitCycleOptions, LimitCycleResult,
+    LimitCycle, LimitCycleOptions, LimitCycleResult, ScanDf,
 };
 pub use nonlinearity::{
     DeadZoneRelay, HysteresisRelay, MultiLevelRelay, Quantizer, Relay, Saturation,
