@@ -31,7 +31,12 @@ fn main() {
         AnalysisOptions::default()
     };
     let mix = disperse_engine::plant::mixing(&v).unwrap();
+    let t = Instant::now();
     let df = rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
+    println!(
+        "N(a, ω) tables and scan values, once per sweep: {:.0} ms",
+        t.elapsed().as_secs_f64() * 1e3
+    );
     let p = prepare_case(&v, &d, &opts).unwrap();
     let knots = spline_knots(&df, &p.grid).unwrap();
     let mut total = 0.0;

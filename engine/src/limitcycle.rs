@@ -116,8 +116,12 @@ pub fn rcs_describing(
         ..PeriodicDfOptions::default()
     };
     let (tables, levels) = axis_tables(mix, rcs, pwm, |nl| {
-        let mut elem = nl.pwm().expect("PWM jet model");
-        DfTable::from_sampled(&mut elem, amps.clone(), freqs.clone(), &opts)
+        DfTable::from_sampled_parallel(
+            || nl.pwm().expect("PWM jet model"),
+            amps.clone(),
+            freqs.clone(),
+            &opts,
+        )
     })?;
     RcsDescribing {
         tables,

@@ -158,6 +158,71 @@ impl DfTable {
         })
     }
 
+    /// [`from_sampled`](Self::from_sampled) with the rows shared out over the cores: each
+    /// thread simulates its own element from `element` (every DF evaluation starts from a
+    /// reset element, so the values are the same as one element's). The tables are built once
+    /// per sweep, before any case can run, so this is the serial part of a sweep.
+    pub fn from_sampled_parallel<E, M>(
+        element: M,
+        amplitudes: Vec<f64>,
+        freqs: Vec<f64>,
+        options: &PeriodicDfOptions,
+    ) -> Result<Self, DescribingError>
+    where
+        E: SampledElement,
+        M: Fn() -> E + Sync,
+    {
+        check_axis("amplitudes", &amplitudes)?;
+        check_axis("freqs", &freqs)?;
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(amplitudes.len());
+        let rows: Vec<Result<Vec<c64>, DescribingError>> = std::thread::scope(|s| {
+            let workers: Vec<_> = (0..threads)
+                .map(|t| {
+                    let (element, amplitudes, freqs) = (&element, &amplitudes, &freqs);
+                    s.spawn(move || {
+                        let mut e = element();
+                        // Rows t, t + threads, …: neighbouring rows cost alike.
+                        (t..amplitudes.len())
+                            .step_by(threads)
+                            .map(|i| {
+                                freqs
+                                    .iter()
+                                    .map(|&w| {
+                                        periodic_describing_function(
+                                            &mut e,
+                                            amplitudes[i],
+                                            w,
+                                            options,
+                                        )
+                                        .map(|r| r.gain)
+                                    })
+                                    .collect::<Result<Vec<c64>, _>>()
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            let mut per_thread: Vec<std::vec::IntoIter<_>> = workers
+                .into_iter()
+                .map(|w| {
+                    w.join()
+                        .expect("describing-function worker panicked")
+                        .into_iter()
+                })
+                .collect();
+            (0..amplitudes.len())
+                .map(|i| per_thread[i % threads].next().expect("one result per row"))
+                .collect()
+        });
+        let mut values = Vec::with_capacity(amplitudes.len() * freqs.len());
+        for row in rows {
+            values.extend(row?);
+        }
+        Self::new(amplitudes, freqs, values)
+    }
+
     /// Value at grid node `(i, j)`, if it exists.
     pub fn value(&self, i: usize, j: usize) -> Option<c64> {
         if i < self.amplitudes.len() && j < self.freqs.len() {
@@ -329,6 +394,31 @@ mod tests {
         assert_eq!(table.interpolate(amplitudes[1], freqs[2]), direct.gain);
         assert_eq!(table.value(1, 2), Some(direct.gain));
         assert_eq!(table.value(3, 0), None);
+    }
+
+    #[test]
+    fn parallel_sampled_table_equals_the_serial_one() {
+        // More rows than threads, and a row count that does not divide evenly.
+        let amplitudes = log_spaced(0.05, 3.0, 11).unwrap();
+        let freqs = log_spaced(0.5, 20.0, 4).unwrap();
+        let opts = PeriodicDfOptions {
+            bias: 0.1,
+            ..PeriodicDfOptions::default()
+        };
+        let mut pwm = PulseWidthModulator::default();
+        let serial =
+            DfTable::from_sampled(&mut pwm, amplitudes.clone(), freqs.clone(), &opts).unwrap();
+        let parallel =
+            DfTable::from_sampled_parallel(PulseWidthModulator::default, amplitudes, freqs, &opts)
+                .unwrap();
+        assert_eq!(serial, parallel);
+        assert!(DfTable::from_sampled_parallel(
+            PulseWidthModulator::default,
+            vec![2.0, 1.0],
+            vec![1.0],
+            &opts
+        )
+        .is_err());
     }
 
     #[test]
