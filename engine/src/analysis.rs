@@ -376,11 +376,37 @@ impl Hasher for FreqHasher {
     }
 }
 
-/// L(jω) by frequency, each computed once (shared by every loop and configuration).
+/// L(jω) by frequency, each computed once (shared by every loop and configuration), with
+/// the loop-at-a-time responses already derived from it (the limit-cycle check asks again
+/// for those the margins used).
 struct LoopCache<'m> {
     model: &'m CaseModel,
     index: HashMap<u64, usize, BuildHasherDefault<FreqHasher>>,
-    values: Vec<LoopMatrix>,
+    values: Vec<CachedPoint>,
+}
+
+/// One frequency of a [`LoopCache`].
+struct CachedPoint {
+    l: LoopMatrix,
+    /// `(key, value)` of the loop-at-a-time responses derived so far (see `loop_key`); there
+    /// are 14 loop/configuration pairs, and any others are recomputed each time.
+    derived: [(u16, c64); 14],
+    n_derived: u8,
+}
+
+impl CachedPoint {
+    fn new(l: LoopMatrix) -> Self {
+        CachedPoint {
+            l,
+            derived: [(0, c64::new(0.0, 0.0)); 14],
+            n_derived: 0,
+        }
+    }
+}
+
+/// Loop `i` and the set of loops closed around it, as one number.
+fn loop_key(i: usize, closed: &[usize]) -> u16 {
+    closed.iter().fold(i as u16, |key, &c| key | 1 << (3 + c))
 }
 
 impl LoopCache<'_> {
@@ -390,12 +416,24 @@ impl LoopCache<'_> {
         let k = match self.index.get(&w.to_bits()) {
             Some(&k) => k,
             None => {
-                self.values.push(self.model.loop_matrix(w));
+                self.values
+                    .push(CachedPoint::new(self.model.loop_matrix(w)));
                 self.index.insert(w.to_bits(), self.values.len() - 1);
                 self.values.len() - 1
             }
         };
-        schur_loop(&self.values[k], i, closed)
+        let point = &mut self.values[k];
+        let key = loop_key(i, closed);
+        let n = usize::from(point.n_derived);
+        if let Some(&(_, v)) = point.derived[..n].iter().find(|(k, _)| *k == key) {
+            return v;
+        }
+        let v = schur_loop(&point.l, i, closed);
+        if n < point.derived.len() {
+            point.derived[n] = (key, v);
+            point.n_derived += 1;
+        }
+        v
     }
 }
 
@@ -418,81 +456,76 @@ pub fn loop_at_a_time(l: &Mat<c64>, lp: LoopId, closed: &[LoopId]) -> c64 {
 }
 
 /// [`loop_at_a_time`] of loop `i` with the loops `s` (distinct, not `i`) closed.
-#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; negations that refuse NaN
 pub fn schur_loop(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
-    let k = s.len();
-    if k == 0 {
-        return l[i][i];
+    // One copy per size, so that every loop below has a compile-time trip count.
+    match s.len() {
+        0 => l[i][i],
+        1 => schur_loop_k::<1>(l, i, s),
+        2 => schur_loop_k::<2>(l, i, s),
+        3 => schur_loop_k::<3>(l, i, s),
+        4 => schur_loop_k::<4>(l, i, s),
+        5 => schur_loop_k::<5>(l, i, s),
+        6 => schur_loop_k::<6>(l, i, s),
+        k => panic!("{k} other loops closed: there are 7 loops"),
     }
-    // Solve (I + L_SS) x = L_Si by Gaussian elimination with partial pivoting on the stack
-    // (k ≤ 6): this runs for every loop at every frequency.
-    let one = c64::new(1.0, 0.0);
-    let mut m = [[c64::new(0.0, 0.0); 8]; 7];
-    for a in 0..k {
-        for b in 0..k {
-            m[a][b] = l[s[a]][s[b]] + if a == b { one } else { c64::new(0.0, 0.0) };
+}
+
+#[allow(clippy::needless_range_loop)] // parallel arrays indexed alike
+#[inline(always)]
+fn schur_loop_k<const K: usize>(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
+    // Solve (I + L_SS) x = L_Si by Gaussian elimination with partial pivoting on the stack:
+    // this runs for every loop at every frequency. Pivots are chosen by |Re| + |Im|, as
+    // LAPACK's zgetrf does: as stable as the modulus, without a hypot.
+    let s: &[usize; K] = s.try_into().expect("K loops");
+    let zero = c64::new(0.0, 0.0);
+    let mut m = [[zero; 7]; K];
+    for a in 0..K {
+        let row = &l[s[a]];
+        for b in 0..K {
+            m[a][b] = row[s[b]];
         }
-        m[a][k] = l[s[a]][i];
+        m[a][a].re += 1.0;
+        m[a][K] = row[i];
     }
-    for col in 0..k {
-        let piv = pivot_row(&m, col, k);
+    for col in 0..K {
+        let mut piv = col;
+        let mut best = cabs1(m[col][col]);
+        for r in col + 1..K {
+            let v = cabs1(m[r][col]);
+            // `!(v <= best)` also moves a NaN to the pivot, so it propagates to the result.
+            if !(v <= best) {
+                piv = r;
+                best = v;
+            }
+        }
         m.swap(col, piv);
-        let p = m[col][col];
-        for row in col + 1..k {
-            let f = m[row][col] / p;
-            if f != c64::new(0.0, 0.0) {
-                for c in col..=k {
-                    let v = m[col][c];
-                    m[row][c] -= f * v;
-                }
+        let inv = m[col][col].inv();
+        for row in col + 1..K {
+            let f = m[row][col] * inv;
+            for c in col + 1..=K {
+                let v = m[col][c];
+                m[row][c] -= f * v;
             }
         }
     }
-    let mut x = [c64::new(0.0, 0.0); 7];
-    for row in (0..k).rev() {
-        let mut acc = m[row][k];
-        for c in row + 1..k {
+    let mut x = [zero; K];
+    for row in (0..K).rev() {
+        let mut acc = m[row][K];
+        for c in row + 1..K {
             acc -= m[row][c] * x[c];
         }
         x[row] = acc / m[row][row];
     }
     let mut acc = l[i][i];
-    for a in 0..k {
+    for a in 0..K {
         acc -= l[i][s[a]] * x[a];
     }
     acc
 }
 
-/// The row in `col..k` whose entry in column `col` has the largest modulus (the last of
-/// equals), as `max_by` on `norm()` would find it, computing the modulus only where it can
-/// matter: |z| ≥ max(|Re z|, |Im z|) and |z| < 1.4143·max(|Re z|, |Im z|) (faithfully
-/// rounded hypot), so a row whose bound is below the largest max(|Re|, |Im|) cannot win.
-fn pivot_row(m: &[[c64; 8]; 7], col: usize, k: usize) -> usize {
-    let mut inf = [0.0f64; 7];
-    let mut top = 0.0f64;
-    for r in col..k {
-        let z = m[r][col];
-        if !(z.re.is_finite() && z.im.is_finite()) {
-            return (col..k)
-                .max_by(|&x, &y| m[x][col].norm().total_cmp(&m[y][col].norm()))
-                .unwrap_or(col);
-        }
-        inf[r] = z.re.abs().max(z.im.abs());
-        top = top.max(inf[r]);
-    }
-    let mut best = col;
-    let mut best_norm = f64::NEG_INFINITY;
-    for r in col..k {
-        if inf[r] * 1.4143 < top {
-            continue;
-        }
-        let n = m[r][col].norm();
-        if n.total_cmp(&best_norm) != std::cmp::Ordering::Less {
-            best = r;
-            best_norm = n;
-        }
-    }
-    best
+/// `|Re z| + |Im z|`, the pivot size of LAPACK's complex LU.
+fn cabs1(z: c64) -> f64 {
+    z.re.abs() + z.im.abs()
 }
 
 /// Lightly damped poles closer than a tenth of their half-power bandwidth (ζω) share one
@@ -601,12 +634,14 @@ pub fn prepare_case(
         eigen.push(closed_loop_eigen(cfg, &cl)?);
     }
     // Grid points cluster at every lightly damped pole: the closed-loop ones of every
-    // configuration, the open-loop flex modes and the controller's filter poles.
+    // configuration, the open-loop flex modes (where the plant has them) and the
+    // controller's filter poles.
+    let flex = opts.plant.as_ref().map_or(v.options.flex, |p| p.flex);
     let mut resonances: Vec<c64> = eigen
         .iter()
         .flat_map(|e| e.eigenvalues.iter().copied())
         .collect();
-    for m in &v.flex.modes {
+    for m in v.flex.modes.iter().filter(|_| flex) {
         let w = m.frequency_rad_s * v.flex.frequency_scale;
         resonances.push(c64::new(
             -m.damping * w,
@@ -628,9 +663,7 @@ pub fn prepare_case(
         .first()
         .map(|m| 0.8 * m.frequency_rad_s * v.flex.frequency_scale);
     let mopts = MarginOptions {
-        flex_band_rad_s: flex_lo
-            .filter(|_| opts.plant.as_ref().map_or(v.options.flex, |p| p.flex))
-            .map(|lo| (lo, opts.w_max_rad_s)),
+        flex_band_rad_s: flex_lo.filter(|_| flex).map(|lo| (lo, opts.w_max_rad_s)),
         ..MarginOptions::default()
     };
     Ok(PreparedCase {
@@ -672,7 +705,7 @@ impl PreparedCase {
                 if let std::collections::hash_map::Entry::Vacant(e) = cache.index.entry(w.to_bits())
                 {
                     e.insert(cache.values.len());
-                    cache.values.push(l);
+                    cache.values.push(CachedPoint::new(l));
                 }
             }
         }
@@ -723,4 +756,71 @@ fn finish_case(
         limit_cycles,
         sample_period_s: None,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::linalg::solvers::Solve;
+
+    /// A fixed pseudo-random L(jω) (an LCG: the test needs no generator crate).
+    fn matrix(seed: u64) -> LoopMatrix {
+        let mut x = seed;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (x >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 2.0
+        };
+        let mut l = [[c64::new(0.0, 0.0); 7]; 7];
+        for row in &mut l {
+            for v in row.iter_mut() {
+                *v = c64::new(next(), next());
+            }
+        }
+        l
+    }
+
+    /// `L_ii − L_iS (I + L_SS)⁻¹ L_Si` by faer's LU, independently of the stack solve.
+    fn reference(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
+        let k = s.len();
+        let a = Mat::from_fn(k, k, |r, c| {
+            l[s[r]][s[c]]
+                + if r == c {
+                    c64::new(1.0, 0.0)
+                } else {
+                    c64::new(0.0, 0.0)
+                }
+        });
+        let rhs = Mat::from_fn(k, 1, |r, _| l[s[r]][i]);
+        let x = a.partial_piv_lu().solve(&rhs);
+        (0..k).fold(l[i][i], |acc, r| acc - l[i][s[r]] * x[(r, 0)])
+    }
+
+    #[test]
+    fn schur_loop_equals_an_lu_solve() {
+        let sets: [&[usize]; 4] = [&[1], &[0, 2], &[1, 2, 3], &[0, 1, 3, 4, 5, 6]];
+        for seed in 0..200 {
+            let mut l = matrix(seed);
+            if seed % 2 == 1 {
+                // A zero leading pivot of I + L_SS: only a row exchange gets past it.
+                l[0][0] = c64::new(-1.0, 0.0);
+            }
+            for s in sets {
+                for i in (0..7).filter(|i| !s.contains(i)) {
+                    let (got, want) = (schur_loop(&l, i, s), reference(&l, i, s));
+                    let rel = (got - want).norm() / want.norm();
+                    assert!(
+                        rel < 1e-11,
+                        "seed {seed}, loop {i}, closed {s:?}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+        let l = matrix(7);
+        assert_eq!(schur_loop(&l, 3, &[]), l[3][3]);
+        let mut bad = l;
+        bad[1][2] = c64::new(f64::NAN, 0.0);
+        assert!(schur_loop(&bad, 0, &[1, 2]).re.is_nan());
+    }
 }

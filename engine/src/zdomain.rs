@@ -950,12 +950,13 @@ pub fn analyze_case_z_with_df(
     }
     // Grid clusters at the lightly damped equivalent s-plane poles (aliased into the band
     // below Nyquist by the principal logarithm).
+    let flex = opts.plant.as_ref().map_or(v.options.flex, |p| p.flex);
     let mut resonances: Vec<c64> = eigen
         .iter()
         .flat_map(|e| e.eigenvalues.iter().map(|z| s_equivalent(*z, t)))
         .filter(|s| s.re.is_finite())
         .collect();
-    for m in &v.flex.modes {
+    for m in v.flex.modes.iter().filter(|_| flex) {
         let w = m.frequency_rad_s * v.flex.frequency_scale;
         let s = c64::new(-m.damping * w, w * (1.0 - m.damping * m.damping).sqrt());
         let z = c64::new(
@@ -991,7 +992,7 @@ pub fn analyze_case_z_with_df(
         .map(|m| 0.8 * m.frequency_rad_s * v.flex.frequency_scale);
     let mopts = MarginOptions {
         flex_band_rad_s: flex_lo
-            .filter(|_| opts.plant.as_ref().map_or(v.options.flex, |p| p.flex))
+            .filter(|_| flex)
             .filter(|lo| *lo < w_top)
             .map(|lo| (lo, w_top)),
         ..MarginOptions::default()
