@@ -704,9 +704,9 @@ fn write_plots(
                 let wl = m
                     .pm_freq_rad_s
                     .unwrap_or(1.0)
-                    .clamp(t.freqs[0], t.freqs[t.freqs.len() - 1]);
+                    .clamp(t.freqs()[0], t.freqs()[t.freqs().len() - 1]);
                 let locus: Vec<(f64, f64)> = t
-                    .amplitudes
+                    .amplitudes()
                     .iter()
                     .map(|&amp| -faer::c64::new(1.0, 0.0) / t.interpolate(amp, wl))
                     .filter(|z| z.re.is_finite() && z.im.is_finite())
@@ -922,7 +922,7 @@ fn df(args: &DfArgs) -> Result<()> {
         let g = disperse_engine::tf::TransferFunction::parse(text)
             .map_err(|e| flag_error("--plant", e.to_string()))?;
         let (wlo, whi) = match &table {
-            Some(t) => (t.freqs[0], t.freqs[t.freqs.len() - 1]),
+            Some(t) => (t.freqs()[0], t.freqs()[t.freqs().len() - 1]),
             None => (1e-3, 1e3),
         };
         let opts = d::LimitCycleOptions::new((amps[0], amps[amps.len() - 1]), (wlo, whi));

@@ -325,9 +325,9 @@ fn recompute(ds: &Dataset, agg: &Aggregate, threads: usize) -> Recomputed {
                 let wl = nm
                     .pm_freq_rad_s
                     .unwrap_or(1.0)
-                    .clamp(t.freqs[0], t.freqs[t.freqs.len() - 1]);
+                    .clamp(t.freqs()[0], t.freqs()[t.freqs().len() - 1]);
                 let pts: Vec<(f64, f64)> = t
-                    .amplitudes
+                    .amplitudes()
                     .iter()
                     .map(|&amp| -faer::c64::new(1.0, 0.0) / t.interpolate(amp, wl))
                     .filter(|z| z.re.is_finite() && z.im.is_finite())

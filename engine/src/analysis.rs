@@ -470,7 +470,7 @@ pub fn schur_loop(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
     }
 }
 
-#[allow(clippy::needless_range_loop)] // parallel arrays indexed alike
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; a negation that takes NaN
 #[inline(always)]
 fn schur_loop_k<const K: usize>(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
     // Solve (I + L_SS) x = L_Si by Gaussian elimination with partial pivoting on the stack:

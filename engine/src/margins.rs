@@ -70,7 +70,7 @@
 //!    (reusing the searches of step 4 where they coincide).
 //!
 //! Cost, on top of one evaluation per valid grid point: typically 3–8 evaluations per refined
-//! crossing (Brent converges superlinearly from a grid bracket), 10–20 per searched extremum,
+//! crossing (Brent converges superlinearly from a grid bracket), 6–8 per searched extremum,
 //! two for the flex band edges, and up to ~30 for a bracket that straddles an axis pole and is
 //! rejected (bisection onto the discontinuity). For example, a 403-point grid of a loop with
 //! twelve lightly damped structural dipoles and 17 crossings takes 136 extra evaluations.
@@ -84,10 +84,13 @@ const MAX_ROOT_ITERATIONS: usize = 100;
 /// Iteration cap for an extremum search.
 const MAX_EXTREMUM_ITERATIONS: usize = 60;
 
-/// Location tolerance of an extremum search in `ln ω`. Below about `√ε` a parabolic
-/// extremum search only chases rounding noise, and the extremum *value* is already accurate
-/// to `O(tol²)`, so a tighter tolerance would only cost evaluations.
-const EXTREMUM_LN_W_TOL: f64 = 1e-8;
+/// Location tolerance of an extremum search in `ln ω`. What the searches need is the
+/// extremum's *value*, which is accurate to `½·f''·tol²`: about a resonance peak of damping ζ,
+/// `ln|L| ≈ −½·ln(1 + (x − x₀)²/ζ²)` has `f'' = 1/ζ²`, so at ζ = 5·10⁻⁴ (a tenth of the
+/// lightest flex damping) the peak is off by 2·10⁻⁶ neper (2·10⁻⁵ dB), far inside the
+/// margins' 0.05 dB, and a peak hiding a crossing pair is missed only if it rises above
+/// 0 dB by less than that. A tighter tolerance would cost 2–3 more evaluations per search.
+const EXTREMUM_LN_W_TOL: f64 = 1e-6;
 
 /// Largest residual (`ln|L|`, or the angle from the negative real axis in radians) at which a
 /// converged bracket is accepted as a genuine root. A true root has a residual of order
@@ -1416,7 +1419,9 @@ mod tests {
             // Both resolve the peak: the plain grid through the extremum search around its
             // nearest point.
             let m = loop_margins(&mut |w| l(w), &grid, &opts);
-            assert_rel("flex gm", m.flex_gm_db.unwrap(), -20.0 * peak.log10(), 1e-9);
+            // The peak search stops at 1e-6 in ln ω: the value is off by ½·tol²/ζ² neper at
+            // most (2·10⁻⁷ dB at this ζ; see EXTREMUM_LN_W_TOL).
+            assert_abs("flex gm", m.flex_gm_db.unwrap(), -20.0 * peak.log10(), 2e-7);
             assert_rel(
                 "flex peak freq",
                 m.flex_peak_freq_rad_s.unwrap(),

@@ -195,7 +195,7 @@ fn sampled_modulator_tables_are_the_period_averaged_static_df() {
             JetModel::Pwm(pwm),
         )
         .unwrap();
-        for &a in &table.amplitudes[table.amplitudes.len() / 3..][..3] {
+        for &a in &table.amplitudes()[table.amplitudes().len() / 3..][..3] {
             let want = brute_force_df(&nl, a);
             for w in [0.1, 20.0] {
                 let got = table.interpolate(a, w);

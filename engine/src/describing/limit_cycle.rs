@@ -294,10 +294,10 @@ where
     let exact_at_nodes: Vec<(u64, c64)> = (scan_df.freqs.iter())
         .map(|&w| (w.to_bits(), exact(w)))
         .collect();
-    // Stage 1: the search on the interpolant (exact at the scan nodes).
+    // Stage 1: the search on the interpolant (the exact L at the scan nodes).
     let mut a = Solver::new(approx, &df, options);
-    a.l_cache.extend(exact_at_nodes.iter().copied());
-    a.scan(scan_df);
+    a.memoise = false;
+    a.scan_known(scan_df, &exact_at_nodes);
     let starts = a.newton_starts();
     let approx_roots = a.roots_from(&starts);
     let approx_gain = approx_roots
@@ -523,7 +523,7 @@ impl LoopGainBounds {
                 widen(sum(scale(l.re, n.im), scale(l.im, n.re)), by),
             )
         };
-        let m = l.norm();
+        let m = modulus(l);
         let abs = widen((m * n.abs.0, m * n.abs.1), WIDEN * m * n.abs.1);
         LoopGainBounds { re, im, abs }
     }
@@ -754,6 +754,8 @@ struct Solver<'o, L, N> {
     /// and Newton's amplitude steps, vertical grid edges and ω-independent
     /// curves revisit the same frequencies.
     l_cache: HashMap<u64, c64, BuildHasherDefault<FreqHasher>>,
+    /// Whether to use `l_cache`: not for an `L` cheaper than the lookup (an interpolant).
+    memoise: bool,
 }
 
 type Point = [f64; 2];
@@ -788,6 +790,7 @@ where
             step,
             grid: None,
             l_cache: HashMap::default(),
+            memoise: true,
         }
     }
 
@@ -811,6 +814,9 @@ where
     }
 
     fn loop_tf(&mut self, w: f64) -> c64 {
+        if !self.memoise {
+            return (self.l)(w);
+        }
         let l = &mut self.l;
         *self.l_cache.entry(w.to_bits()).or_insert_with(|| l(w))
     }
@@ -824,10 +830,22 @@ where
 
     /// L at the scan columns, and the grid of `L·N` with N from `scan_df`.
     fn scan(&mut self, scan_df: &'o ScanDf) {
+        self.scan_known(scan_df, &[]);
+    }
+
+    /// [`scan`](Self::scan), with L taken from `known` (`(ω bits, L)` by column) where
+    /// its frequency is the column's.
+    fn scan_known(&mut self, scan_df: &'o ScanDf, known: &[(u64, c64)]) {
         let nw = self.options.freq_points;
         // A node's frequency depends on its column only.
         let l_values: Vec<c64> = (0..nw)
-            .map(|j| self.loop_tf(self.node(0, j)[1].exp()))
+            .map(|j| {
+                let w = self.node(0, j)[1].exp();
+                match known.get(j) {
+                    Some(&(bits, l)) if bits == w.to_bits() => l,
+                    _ => self.loop_tf(w),
+                }
+            })
             .collect();
         self.grid = Some(Grid::new(scan_df, l_values));
     }
@@ -943,7 +961,24 @@ where
             let hi = f.iter().map(part).fold(f64::NEG_INFINITY, f64::max);
             lo <= 0.0 && hi >= 0.0
         };
-        (spans(|z| z.re) && spans(|z| z.im)).then(|| {
+        if !(spans(|z| z.re) && spans(|z| z.im)) {
+            return None;
+        }
+        // Both parts changing sign is necessary for a root, not sufficient: across a lightly
+        // damped pole of L between two columns, L·N turns half a circle at every amplitude.
+        // A root inside makes 1 + L·N wind once round the cell (the argument principle; the
+        // sampled winding is exact while 1 + L·N turns by less than π along each edge, the
+        // resolution the sign test assumes as well); the pole's half turns along the lower
+        // and upper edges cancel.
+        let round = [g[0], g[1], g[3], g[2]].map(|g| 1.0 + g);
+        let turn: f64 = (0..4)
+            .map(|k| {
+                let (p, q) = (round[k], round[(k + 1) % 4]);
+                (q * p.conj()).arg()
+            })
+            .sum();
+        let on_corner = round.iter().any(|z| z.re == 0.0 && z.im == 0.0);
+        (on_corner || turn.abs() > PI).then(|| {
             let (p, q) = (self.node(i, j), self.node(i + 1, j + 1));
             [0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1])]
         })
@@ -1528,6 +1563,78 @@ mod tests {
             searched > 5 && searched < 40,
             "{searched} of 48 predicted a cycle"
         );
+    }
+
+    /// A lightly damped pole of L between two scan columns turns L·N half a circle from one
+    /// column to the next at every amplitude, so both parts of 1 + L·N change sign in every
+    /// cell of that column pair; without a root, 1 + L·N does not wind round any of them,
+    /// and none starts Newton. The same cells with the relay's gain scaled so that a cycle
+    /// sits in one of them still start it, and the cycle is found.
+    #[test]
+    fn a_pole_between_scan_columns_starts_no_newton() {
+        let relay = Relay::new(1.0).unwrap();
+        let o = LimitCycleOptions::new((1e-2, 10.0), (0.1, 10.0));
+        let (_, w) = scan_nodes(&o).unwrap();
+        let wp = (w[20] * w[21]).sqrt();
+        // K/(s + 1) · ωp²/(s² + 2ζωp s + ωp²): |L| ≫ 1 near ωp, and the phase passes −180°
+        // at a frequency above the resonance, where the relay's cycle is.
+        let pole = move |k: f64| {
+            move |x: f64| {
+                let s = c64::new(0.0, x);
+                k / (s + 1.0) * (wp * wp) / (s * s + 2.0 * 0.002 * wp * s + wp * wp)
+            }
+        };
+        let n = |a: f64, _: f64| describing_function(&relay, a);
+        let mut solver = Solver::new(pole(5.0), n, &o);
+        let values: Vec<c64> = (0..o.amplitude_points)
+            .flat_map(|i| (0..o.freq_points).map(move |_| i))
+            .map(|i| n(solver.node(i, 0)[0].exp(), 1.0))
+            .collect();
+        let scan = ScanDf::new(values, &o).unwrap();
+        solver.scan(&scan);
+        let spanning = (0..o.amplitude_points - 1)
+            .filter(|&i| {
+                let f = [(i, 20), (i + 1, 20), (i, 21), (i + 1, 21)]
+                    .map(|(i, j)| 1.0 + solver.at(i, j).unwrap());
+                let spans = |p: fn(&c64) -> f64| {
+                    f.iter().any(|z| p(z) <= 0.0) && f.iter().any(|z| p(z) >= 0.0)
+                };
+                spans(|z| z.re) && spans(|z| z.im)
+            })
+            .count();
+        assert!(
+            spanning > 50,
+            "{spanning} cells where both parts change sign"
+        );
+        let starts = (0..o.amplitude_points - 1)
+            .filter(|&i| solver.cell_start(i, 20).is_some())
+            .count();
+        assert_eq!(starts, 0);
+        // The rejected cells hid no root: the relay's cycles sit where L crosses the negative
+        // real axis, at a = 4|L|/π, and a dense search puts every such amplitude outside the
+        // scanned range, which the whole search agrees with.
+        let l = pole(5.0);
+        let ws = log_spaced(0.1, 10.0, 100_001).unwrap();
+        let mut crossings = 0;
+        for pair in ws.windows(2) {
+            let (mut lo, mut hi) = (pair[0], pair[1]);
+            if l(lo).im * l(hi).im >= 0.0 || l(lo).re >= 0.0 {
+                continue;
+            }
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if l(lo).im * l(mid).im <= 0.0 {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            let a = 4.0 * l(lo).norm() / PI;
+            assert!(!(1e-2..=10.0).contains(&a), "cycle at ω = {lo}, a = {a}");
+            crossings += 1;
+        }
+        assert!(crossings > 0);
+        assert!(!find_limit_cycles(pole(5.0), n, &o).unwrap().predicted);
     }
 
     #[test]

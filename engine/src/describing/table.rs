@@ -39,11 +39,15 @@ pub fn log_spaced(min: f64, max: f64, n: usize) -> Result<Vec<f64>, DescribingEr
 #[derive(Debug, Clone, PartialEq)]
 pub struct DfTable {
     /// Amplitudes, strictly increasing, positive.
-    pub amplitudes: Vec<f64>,
+    amplitudes: Vec<f64>,
     /// Frequencies in rad/s, strictly increasing, positive.
-    pub freqs: Vec<f64>,
+    freqs: Vec<f64>,
     /// Row-major values, amplitude-major.
-    pub values: Vec<c64>,
+    values: Vec<c64>,
+    /// `ln` of the two axes: the interpolation is in `(ln a, ln ω)`, and a search calls it
+    /// at every step.
+    ln_amplitudes: Vec<f64>,
+    ln_freqs: Vec<f64>,
 }
 
 fn check_axis(what: &'static str, v: &[f64]) -> Result<(), DescribingError> {
@@ -59,19 +63,20 @@ fn check_axis(what: &'static str, v: &[f64]) -> Result<(), DescribingError> {
     Ok(())
 }
 
-/// Bracketing index and weight of `x` on a sorted grid (clamped).
-fn locate(grid: &[f64], x: f64) -> (usize, f64) {
-    let n = grid.len();
-    if n == 1 || x <= grid[0] {
+/// Bracketing index and weight of `ln x` on the `ln` of a sorted grid (clamped).
+fn locate(ln_grid: &[f64], x: f64) -> (usize, f64) {
+    let n = ln_grid.len();
+    let lx = x.ln();
+    if n == 1 || lx <= ln_grid[0] {
         return (0, 0.0);
     }
-    if x >= grid[n - 1] {
+    if lx >= ln_grid[n - 1] {
         return (n - 2, 1.0);
     }
-    // First index with grid[k] > x, so grid[k-1] ≤ x < grid[k].
-    let k = grid.partition_point(|&g| g <= x);
-    let (lo, hi) = (grid[k - 1], grid[k]);
-    (k - 1, (x / lo).ln() / (hi / lo).ln())
+    // First index with ln_grid[k] > ln x, so ln_grid[k-1] ≤ ln x < ln_grid[k].
+    let k = ln_grid.partition_point(|&g| g <= lx);
+    let (lo, hi) = (ln_grid[k - 1], ln_grid[k]);
+    (k - 1, (lx - lo) / (hi - lo))
 }
 
 impl DfTable {
@@ -82,6 +87,8 @@ impl DfTable {
         values: Vec<c64>,
     ) -> Result<Self, DescribingError> {
         let t = Self {
+            ln_amplitudes: amplitudes.iter().map(|a| a.ln()).collect(),
+            ln_freqs: freqs.iter().map(|w| w.ln()).collect(),
             amplitudes,
             freqs,
             values,
@@ -90,8 +97,24 @@ impl DfTable {
         Ok(t)
     }
 
+    /// Amplitudes of the grid, strictly increasing, positive.
+    pub fn amplitudes(&self) -> &[f64] {
+        &self.amplitudes
+    }
+
+    /// Frequencies of the grid in rad/s, strictly increasing, positive.
+    pub fn freqs(&self) -> &[f64] {
+        &self.freqs
+    }
+
+    /// The values, amplitude-major: `values()[i·freqs().len() + j]` is N at
+    /// `(amplitudes()[i], freqs()[j])`.
+    pub fn values(&self) -> &[c64] {
+        &self.values
+    }
+
     /// Checks the grid and the value count.
-    pub fn validate(&self) -> Result<(), DescribingError> {
+    fn validate(&self) -> Result<(), DescribingError> {
         check_axis("amplitudes", &self.amplitudes)?;
         check_axis("freqs", &self.freqs)?;
         let expected = self.amplitudes.len() * self.freqs.len();
@@ -232,20 +255,15 @@ impl DfTable {
         }
     }
 
-    /// Bilinear interpolation in `(ln a, ln ω)`, clamped to the grid. A table
-    /// whose fields were edited into an inconsistent state yields NaN.
+    /// Bilinear interpolation in `(ln a, ln ω)`, clamped to the grid; NaN at a NaN
+    /// amplitude or frequency.
     pub fn interpolate(&self, a: f64, omega: f64) -> c64 {
         let nw = self.freqs.len();
-        if self.amplitudes.is_empty()
-            || nw == 0
-            || self.values.len() != self.amplitudes.len() * nw
-            || a.is_nan()
-            || omega.is_nan()
-        {
+        if a.is_nan() || omega.is_nan() {
             return c64::new(f64::NAN, f64::NAN);
         }
-        let (i, s) = locate(&self.amplitudes, a);
-        let (j, t) = locate(&self.freqs, omega);
+        let (i, s) = locate(&self.ln_amplitudes, a);
+        let (j, t) = locate(&self.ln_freqs, omega);
         let at = |i: usize, j: usize| self.values[i * nw + j];
         let i1 = (i + 1).min(self.amplitudes.len() - 1);
         let j1 = (j + 1).min(nw - 1);
@@ -260,16 +278,12 @@ impl DfTable {
     /// to the pointwise values: the brackets and weights of each axis are found once.
     pub fn interpolate_grid(&self, amplitudes: &[f64], freqs: &[f64]) -> Vec<c64> {
         let nw = self.freqs.len();
-        if self.amplitudes.is_empty() || nw == 0 || self.values.len() != self.amplitudes.len() * nw
-        {
-            return vec![c64::new(f64::NAN, f64::NAN); amplitudes.len() * freqs.len()];
-        }
         let nan = c64::new(f64::NAN, f64::NAN);
         let cols: Vec<Option<(usize, usize, f64)>> = freqs
             .iter()
             .map(|&w| {
                 (!w.is_nan()).then(|| {
-                    let (j, t) = locate(&self.freqs, w);
+                    let (j, t) = locate(&self.ln_freqs, w);
                     (j, (j + 1).min(nw - 1), t)
                 })
             })
@@ -280,7 +294,7 @@ impl DfTable {
                 out.extend(std::iter::repeat_n(nan, freqs.len()));
                 continue;
             }
-            let (i, s) = locate(&self.amplitudes, a);
+            let (i, s) = locate(&self.ln_amplitudes, a);
             let i1 = (i + 1).min(self.amplitudes.len() - 1);
             let (r0, r1) = (&self.values[i * nw..], &self.values[i1 * nw..]);
             out.extend(cols.iter().map(|c| match *c {
@@ -425,8 +439,9 @@ mod tests {
     fn rejects_inconsistent_tables() {
         assert!(DfTable::new(vec![1.0, 2.0], vec![1.0], vec![c64::new(1.0, 0.0)]).is_err());
         assert!(DfTable::new(vec![2.0, 1.0], vec![1.0], vec![c64::new(1.0, 0.0); 2]).is_err());
-        let mut t = DfTable::new(vec![1.0, 2.0], vec![1.0], vec![c64::new(1.0, 0.0); 2]).unwrap();
-        t.values.pop();
-        assert!(t.interpolate(1.5, 1.0).re.is_nan());
+        assert!(DfTable::new(vec![1.0, 2.0], vec![], vec![]).is_err());
+        let t = DfTable::new(vec![1.0, 2.0], vec![1.0], vec![c64::new(1.0, 0.0); 2]).unwrap();
+        assert!(t.interpolate(f64::NAN, 1.0).re.is_nan());
+        assert!(t.interpolate(1.5, f64::NAN).im.is_nan());
     }
 }
