@@ -44,11 +44,7 @@ fn main() {
         let closed = cfg.loops();
         for &lp in closed.iter().filter(|l| l.is_rcs()) {
             let i = lp.index();
-            let others: Vec<usize> = closed
-                .iter()
-                .map(|c| c.index())
-                .filter(|&c| c != i)
-                .collect();
+            let others = cfg.others(lp);
             let mut memo: HashMap<u64, c64> = HashMap::new();
             let mut l = |w: f64| {
                 *memo

@@ -595,11 +595,7 @@ pub(crate) fn rcs_limit_cycles(
     for cfg in [Config::RcsOnly, Config::Blended] {
         let closed = cfg.loops();
         for &lp in closed.iter().filter(|l| l.is_rcs()) {
-            let others: Vec<usize> = closed
-                .iter()
-                .map(|c| c.index())
-                .filter(|&c| c != lp.index())
-                .collect();
+            let others = cfg.others(lp);
             let mut f = |w: f64| loop_at(w, lp.index(), &others);
             let axis = lp.index();
             let scan = crate::limitcycle::scan_values(df, axis);
@@ -726,11 +722,7 @@ fn finish_case(
     for cfg in CONFIGS {
         let closed = cfg.loops();
         for &lp in &closed {
-            let others: Vec<usize> = closed
-                .iter()
-                .map(|c| c.index())
-                .filter(|&c| c != lp.index())
-                .collect();
+            let others = cfg.others(lp);
             let mut f = |w: f64| cache.loop_at(w, lp.index(), &others);
             let margins = loop_margins(&mut f, grid, mopts);
             let response =

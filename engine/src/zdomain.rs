@@ -1004,11 +1004,7 @@ pub fn analyze_case_z_with_df(
     for cfg in CONFIGS {
         let closed = cfg.loops();
         for &lp in &closed {
-            let others: Vec<usize> = closed
-                .iter()
-                .map(|c| c.index())
-                .filter(|&c| c != lp.index())
-                .collect();
+            let others = cfg.others(lp);
             let mut f = |w: f64| {
                 let k = match index.get(&w.to_bits()) {
                     Some(&k) => k,

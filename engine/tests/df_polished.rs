@@ -44,11 +44,7 @@ fn polished_search_equals_the_exact_search() {
         for cfg in [Config::RcsOnly, Config::Blended] {
             let closed = cfg.loops();
             for &lp in closed.iter().filter(|l| l.is_rcs()) {
-                let others: Vec<usize> = closed
-                    .iter()
-                    .map(|c| c.index())
-                    .filter(|&c| c != lp.index())
-                    .collect();
+                let others = cfg.others(lp);
                 let scan = scan_values(&df, lp.index());
                 let mut f = |w: f64| schur_loop(&p.model.loop_matrix(w), lp.index(), &others);
                 exact.push(check_loop_with_scan(&df, lp.index(), scan, &mut f).unwrap());

@@ -91,6 +91,15 @@ impl Config {
             })
             .collect()
     }
+    /// Indices of the loops this configuration closes other than `lp`: those closed round it
+    /// when it is opened, loop at a time.
+    pub fn others(self, lp: LoopId) -> Vec<usize> {
+        self.loops()
+            .into_iter()
+            .filter(|&c| c != lp)
+            .map(LoopId::index)
+            .collect()
+    }
 }
 
 /// Mixing from the seven demands to the plant inputs (throttles, surface commands; gust 0).
