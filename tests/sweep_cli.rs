@@ -673,8 +673,13 @@ fn an_output_directory_removed_mid_run_stops_the_sweep_with_a_clear_error() {
         assert!(t0.elapsed() < Duration::from_secs(60), "no progress");
         std::thread::sleep(Duration::from_millis(10));
     }
-    std::fs::remove_dir_all(&out).unwrap();
+    // Moved away, then removed once the sweep has stopped: a plain `remove_dir_all` races with
+    // the writer creating files in the directory it empties (ENOTEMPTY). To the sweep both look
+    // the same: no directory with the identity it started with at its path.
+    let gone = dir.join("out-removed");
+    std::fs::rename(&out, &gone).unwrap();
     let o = child.wait_with_output().unwrap();
+    std::fs::remove_dir_all(&gone).unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(

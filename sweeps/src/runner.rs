@@ -858,7 +858,9 @@ pub fn run(
                     Ok(f) => f,
                     Err(e) => {
                         writer_failed.store(true, Ordering::SeqCst);
-                        return Err(e);
+                        // A directory removed between the check and the write fails the write
+                        // (ENOENT): name the cause, not its symptom.
+                        return Err(same_directory(&out, identity).err().unwrap_or(e));
                     }
                 };
                 let failed = records.iter().filter(|r| r.outcome.is_err()).count() as u64;
@@ -887,7 +889,7 @@ pub fn run(
                     .and_then(|()| manifest::write_with(&*opts.storage, &manifest_path, &m))
                 {
                     writer_failed.store(true, Ordering::SeqCst);
-                    return Err(e);
+                    return Err(same_directory(&out, identity).err().unwrap_or(e));
                 }
                 let dt = t1.elapsed().as_secs_f64();
                 write_s += dt;
