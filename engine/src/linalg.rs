@@ -3,6 +3,8 @@
 
 use faer::Mat;
 
+pub mod hqr;
+
 pub type V3 = [f64; 3];
 pub type M3 = [[f64; 3]; 3];
 
@@ -153,18 +155,18 @@ pub fn balance(a: &mut Mat<f64>) {
     }
 }
 
-/// Eigenvalues of a real square matrix by balancing ([`balance`]), Hessenberg reduction and the unblocked Francis
-/// double-shift QR (LAPACK's `dlahqr` as faer implements it), which gives up with
-/// `NoConvergence` after 30·max(10, n) iterations. faer's default path for n ≥ 75 uses
-/// aggressive early deflation, whose eigenvalue-ordering loop was seen to cycle forever on
-/// dispersed closed loops of this model; a sweep must never hang on one case, so every
-/// eigenvalue problem of the engine goes through here. Non-finite entries are rejected up front.
+/// Eigenvalues of a real square matrix by balancing ([`balance`]), Hessenberg reduction
+/// (faer's) and the unblocked Francis double-shift QR of LAPACK's `dlahqr`
+/// ([`hqr::hessenberg_eigenvalues`]), which gives up with `NoConvergence` after
+/// 30·max(10, n) iterations. faer's default path for n ≥ 75 uses aggressive early deflation,
+/// whose eigenvalue-ordering loop was seen to cycle forever on dispersed closed loops of this
+/// model; a sweep must never hang on one case, so every eigenvalue problem of the engine goes
+/// through here. Non-finite entries are rejected up front.
 pub fn eigenvalues(
     a: faer::MatRef<'_, f64>,
 ) -> Result<Vec<faer::c64>, faer::linalg::evd::EvdError> {
-    use faer::diag::Diag;
     use faer::dyn_stack::{MemBuffer, MemStack};
-    use faer::linalg::evd::{self, ComputeEigenvectors, EvdError, EvdParams};
+    use faer::linalg::evd::{hessenberg, EvdError};
     use faer::{Par, Spec};
     let n = a.nrows();
     assert_eq!(n, a.ncols(), "eigenvalues of a non-square matrix");
@@ -178,30 +180,31 @@ pub fn eigenvalues(
             }
         }
     }
-    let mut balanced = a.to_owned();
-    balance(&mut balanced);
-    let a = balanced.as_ref();
-    let mut params: EvdParams = faer::Auto::<f64>::auto();
-    params.schur.blocking_threshold = usize::MAX;
-    let params = Spec::new(params);
-    let mut s_re = Diag::<f64>::zeros(n);
-    let mut s_im = Diag::<f64>::zeros(n);
-    let req = evd::evd_scratch::<f64>(
-        n,
-        ComputeEigenvectors::No,
-        ComputeEigenvectors::No,
-        Par::Seq,
-        params,
-    );
-    evd::evd_real(
-        a,
-        s_re.as_mut(),
-        s_im.as_mut(),
-        None,
-        None,
-        Par::Seq,
-        MemStack::new(&mut MemBuffer::new(req)),
-        params,
-    )?;
-    Ok((0..n).map(|i| faer::c64::new(s_re[i], s_im[i])).collect())
+    let mut h = a.to_owned();
+    balance(&mut h);
+    if n > 2 {
+        let bs = faer::linalg::qr::no_pivoting::factor::recommended_block_size::<f64>(n - 1, n - 1);
+        let mut householder = Mat::<f64>::zeros(bs, n - 1);
+        let params: hessenberg::HessenbergParams = faer::Auto::<f64>::auto();
+        let params = Spec::new(params);
+        let req = hessenberg::hessenberg_in_place_scratch::<f64>(n, bs, Par::Seq, params);
+        hessenberg::hessenberg_in_place(
+            h.as_mut(),
+            householder.as_mut(),
+            Par::Seq,
+            MemStack::new(&mut MemBuffer::new(req)),
+            params,
+        );
+    }
+    // Column-major, contiguous (entries below the subdiagonal hold the reflectors, which
+    // the QR ignores).
+    let mut flat = Vec::with_capacity(n * n);
+    for j in 0..n {
+        flat.extend((0..n).map(|i| h[(i, j)]));
+    }
+    let ev = hqr::hessenberg_eigenvalues(&mut flat, n).ok_or(EvdError::NoConvergence)?;
+    Ok(ev
+        .into_iter()
+        .map(|(re, im)| faer::c64::new(re, im))
+        .collect())
 }
