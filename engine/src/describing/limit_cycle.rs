@@ -381,6 +381,10 @@ fn check_scan_len(scan_df: &ScanDf, options: &LimitCycleOptions) -> Result<(), D
 /// Scan-grid rows per block of [`ScanDf`]'s bounds.
 const BOUND_ROWS: usize = 16;
 
+/// Blocks per group: a group's bounds hold those of its blocks, so a column where the group
+/// can hold nothing skips all of them (most columns of most groups: 4 tests become 1).
+const GROUP_BLOCKS: usize = 4;
+
 /// The describing function at the nodes of a scan grid ([`scan_nodes`]), amplitude-major,
 /// with bounds of N over blocks of [`BOUND_ROWS`] + 1 consecutive rows in each column.
 /// Built once per nonlinearity; every loop searched through it multiplies the bounds by its
@@ -396,6 +400,9 @@ pub struct ScanDf {
     freqs: Vec<f64>,
     /// Per (block, column), block-major.
     bounds: Vec<DfBounds>,
+    /// Per (group of [`GROUP_BLOCKS`] blocks, column), group-major: the bounds over all the
+    /// rows of the group's blocks.
+    group_bounds: Vec<DfBounds>,
     /// `false`: every block is visited (see [`ScanDf::visiting_every_node`]).
     cull: bool,
 }
@@ -411,6 +418,30 @@ struct DfBounds {
 
 const EMPTY: (f64, f64) = (f64::INFINITY, f64::NEG_INFINITY);
 
+impl DfBounds {
+    /// The bounds of column `j` of `values` (`nw` columns) over `rows`.
+    fn over(values: &[c64], nw: usize, rows: std::ops::RangeInclusive<usize>, j: usize) -> Self {
+        let mut d = DfBounds {
+            re: EMPTY,
+            im: EMPTY,
+            abs: EMPTY,
+        };
+        for i in rows {
+            let n = values[i * nw + j];
+            if !(n.re.is_finite() && n.im.is_finite()) {
+                continue;
+            }
+            let m = n.norm();
+            d.abs = (d.abs.0.min(m), d.abs.1.max(m));
+            if n.re != 0.0 || n.im != 0.0 {
+                d.re = (d.re.0.min(n.re), d.re.1.max(n.re));
+                d.im = (d.im.0.min(n.im), d.im.1.max(n.im));
+            }
+        }
+        d
+    }
+}
+
 impl ScanDf {
     /// `values[i·freq_points + j]` = N(a_i, ω_j) at the nodes of [`scan_nodes`]`(options)`.
     pub fn new(values: Vec<c64>, options: &LimitCycleOptions) -> Result<ScanDf, DescribingError> {
@@ -423,28 +454,19 @@ impl ScanDf {
             });
         }
         let blocks = block_count(na);
+        let rows_of = |b: usize, span: usize| b * span..=((b + 1) * span).min(na - 1);
         let mut bounds = Vec::with_capacity(blocks * nw);
         for b in 0..blocks {
-            let rows = b * BOUND_ROWS..=((b + 1) * BOUND_ROWS).min(na - 1);
             for j in 0..nw {
-                let mut d = DfBounds {
-                    re: EMPTY,
-                    im: EMPTY,
-                    abs: EMPTY,
-                };
-                for i in rows.clone() {
-                    let n = values[i * nw + j];
-                    if !(n.re.is_finite() && n.im.is_finite()) {
-                        continue;
-                    }
-                    let m = n.norm();
-                    d.abs = (d.abs.0.min(m), d.abs.1.max(m));
-                    if n.re != 0.0 || n.im != 0.0 {
-                        d.re = (d.re.0.min(n.re), d.re.1.max(n.re));
-                        d.im = (d.im.0.min(n.im), d.im.1.max(n.im));
-                    }
-                }
-                bounds.push(d);
+                bounds.push(DfBounds::over(&values, nw, rows_of(b, BOUND_ROWS), j));
+            }
+        }
+        let groups = blocks.div_ceil(GROUP_BLOCKS);
+        let mut group_bounds = Vec::with_capacity(groups * nw);
+        for g in 0..groups {
+            for j in 0..nw {
+                let rows = rows_of(g, GROUP_BLOCKS * BOUND_ROWS);
+                group_bounds.push(DfBounds::over(&values, nw, rows, j));
             }
         }
         Ok(ScanDf {
@@ -453,6 +475,7 @@ impl ScanDf {
             freq_points: nw,
             freqs: scan_nodes(options)?.1,
             bounds,
+            group_bounds,
             cull: true,
         })
     }
@@ -563,34 +586,49 @@ impl<'s> Grid<'s> {
     fn new(df: &'s ScanDf, l: Vec<c64>) -> Grid<'s> {
         let (na, nw) = (df.amplitude_points, df.freq_points);
         let blocks = block_count(na);
-        let mut flags = Vec::with_capacity(blocks * nw);
-        for b in 0..blocks {
-            let col = |j: usize| LoopGainBounds::of(l[j], &df.bounds[b * nw + j]);
-            let mut here = col(0);
-            for j in 0..nw {
-                let next = if j + 1 < nw {
-                    col(j + 1)
-                } else {
-                    LoopGainBounds::EMPTY
-                };
-                // A cell or an edge from column j reaches column j + 1.
-                let u = here.union(next);
-                let mut f = if df.cull { 0 } else { u8::MAX };
-                // Cells whose Re and Im of 1 + L·N change sign, and nodes with
-                // |Re|, |Im| of 1 + L·N below NEAR_ZERO.
-                if meets(u.re, -1.0 - NEAR_ZERO, -1.0 + NEAR_ZERO)
-                    && meets(u.im, -NEAR_ZERO, NEAR_ZERO)
-                {
-                    f |= BLOCK_STARTS;
+        let mut flags = vec![if df.cull { 0 } else { u8::MAX }; blocks * nw];
+        // What a cell or an edge from column j to column j + 1 may hold, given bounds of
+        // L·N over the rows in question at both columns.
+        let reach = |here: LoopGainBounds, next: LoopGainBounds| {
+            let u = here.union(next);
+            let mut f = 0;
+            // Cells whose Re and Im of 1 + L·N change sign, and nodes with
+            // |Re|, |Im| of 1 + L·N below NEAR_ZERO.
+            if meets(u.re, -1.0 - NEAR_ZERO, -1.0 + NEAR_ZERO) && meets(u.im, -NEAR_ZERO, NEAR_ZERO)
+            {
+                f |= BLOCK_STARTS;
+            }
+            if meets(u.im, 0.0, 0.0) {
+                f |= BLOCK_NEGATIVE_REAL;
+            }
+            if meets(u.abs, 1.0, 1.0) {
+                f |= BLOCK_UNIT_CIRCLE;
+            }
+            f
+        };
+        let at = |bounds: &[DfBounds], b: usize, j: usize| {
+            if j < nw {
+                LoopGainBounds::of(l[j], &bounds[b * nw + j])
+            } else {
+                LoopGainBounds::EMPTY
+            }
+        };
+        if df.cull {
+            // A group's bounds contain its blocks' (interval products are monotone in their
+            // operands, and the widening grows with them), so a column where the group
+            // reaches nothing leaves every block of it unflagged: only the others are tested.
+            for g in 0..blocks.div_ceil(GROUP_BLOCKS) {
+                let mut here = at(&df.group_bounds, g, 0);
+                for j in 0..nw {
+                    let next = at(&df.group_bounds, g, j + 1);
+                    if reach(here, next) != 0 {
+                        for b in g * GROUP_BLOCKS..((g + 1) * GROUP_BLOCKS).min(blocks) {
+                            flags[b * nw + j] =
+                                reach(at(&df.bounds, b, j), at(&df.bounds, b, j + 1));
+                        }
+                    }
+                    here = next;
                 }
-                if meets(u.im, 0.0, 0.0) {
-                    f |= BLOCK_NEGATIVE_REAL;
-                }
-                if meets(u.abs, 1.0, 1.0) {
-                    f |= BLOCK_UNIT_CIRCLE;
-                }
-                flags.push(f);
-                here = next;
             }
         }
         Grid {
