@@ -410,10 +410,9 @@ fn loop_key(i: usize, closed: &[usize]) -> u16 {
 }
 
 impl LoopCache<'_> {
-    /// Loop-at-a-time response of loop `i` with the loops `closed` (not containing `i`)
-    /// closed, at ω = `w`.
-    fn loop_at(&mut self, w: f64, i: usize, closed: &[usize]) -> c64 {
-        let k = match self.index.get(&w.to_bits()) {
+    /// The cached point of ω = `w`, L(jω) computed if it is new.
+    fn point(&mut self, w: f64) -> usize {
+        match self.index.get(&w.to_bits()) {
             Some(&k) => k,
             None => {
                 self.values
@@ -421,7 +420,29 @@ impl LoopCache<'_> {
                 self.index.insert(w.to_bits(), self.values.len() - 1);
                 self.values.len() - 1
             }
-        };
+        }
+    }
+
+    /// Derives the seven `blended` loops at ω = `w` at once ([`all_loops_closed_round`]):
+    /// for the grid points, where every loop of every configuration is asked for.
+    fn derive_blended(&mut self, w: f64) {
+        let k = self.point(w);
+        let point = &mut self.values[k];
+        if point.n_derived != 0 {
+            return;
+        }
+        let all: [usize; 7] = [0, 1, 2, 3, 4, 5, 6];
+        for (i, v) in all_loops_closed_round(&point.l).into_iter().enumerate() {
+            let others: Vec<usize> = all.iter().copied().filter(|&c| c != i).collect();
+            point.derived[i] = (loop_key(i, &others), v);
+        }
+        point.n_derived = 7;
+    }
+
+    /// Loop-at-a-time response of loop `i` with the loops `closed` (not containing `i`)
+    /// closed, at ω = `w`.
+    fn loop_at(&mut self, w: f64, i: usize, closed: &[usize]) -> c64 {
+        let k = self.point(w);
         let point = &mut self.values[k];
         let key = loop_key(i, closed);
         let n = usize::from(point.n_derived);
@@ -526,6 +547,79 @@ fn schur_loop_k<const K: usize>(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
 /// `|Re z| + |Im z|`, the pivot size of LAPACK's complex LU.
 fn cabs1(z: c64) -> f64 {
     z.re.abs() + z.im.abs()
+}
+
+/// The loop-at-a-time responses of all seven loops with the six others closed (the
+/// `blended` configuration), from one factorisation of I + L instead of seven Schur
+/// complements: with W = (I + L)⁻¹, the Schur complement gives 1/(1 + Lᵢ) = Wᵢᵢ, and
+/// L·W = I − W gives Lᵢ = (L·W)ᵢᵢ / Wᵢᵢ without the cancellation of 1/Wᵢᵢ − 1 where Lᵢ is
+/// small. About 40 % of the seven Schur complements' work; the results agree with
+/// [`schur_loop`] to rounding (see the tests).
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; a negation that takes NaN
+pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
+    const K: usize = 7;
+    let zero = c64::new(0.0, 0.0);
+    // LU of A = I + L with partial pivoting (|Re| + |Im|, as in `schur_loop_k`); `perm[r]`
+    // is the original row now at r.
+    let mut a = *l;
+    for (r, row) in a.iter_mut().enumerate() {
+        row[r].re += 1.0;
+    }
+    let mut perm = [0usize, 1, 2, 3, 4, 5, 6];
+    for col in 0..K {
+        let mut piv = col;
+        let mut best = cabs1(a[col][col]);
+        for r in col + 1..K {
+            let v = cabs1(a[r][col]);
+            if !(v <= best) {
+                piv = r;
+                best = v;
+            }
+        }
+        a.swap(col, piv);
+        perm.swap(col, piv);
+        let inv = a[col][col].inv();
+        for row in col + 1..K {
+            let f = a[row][col] * inv;
+            a[row][col] = f;
+            for c in col + 1..K {
+                let v = a[col][c];
+                a[row][c] -= f * v;
+            }
+        }
+    }
+    // W = A⁻¹ column by column: P·A = L·U, so A·w = e_k is L·U·w = P·e_k.
+    let mut w = [[zero; K]; K]; // w[k] = column k of W
+    for k in 0..K {
+        let mut y = [zero; K];
+        for r in 0..K {
+            let mut acc = if perm[r] == k {
+                c64::new(1.0, 0.0)
+            } else {
+                zero
+            };
+            for c in 0..r {
+                acc -= a[r][c] * y[c];
+            }
+            y[r] = acc;
+        }
+        for r in (0..K).rev() {
+            let mut acc = y[r];
+            for c in r + 1..K {
+                acc -= a[r][c] * w[k][c];
+            }
+            w[k][r] = acc / a[r][r];
+        }
+    }
+    let mut out = [zero; K];
+    for i in 0..K {
+        let mut num = zero;
+        for m in 0..K {
+            num += l[i][m] * w[i][m];
+        }
+        out[i] = num / w[i][i];
+    }
+    out
 }
 
 /// Lightly damped poles closer than a tenth of their half-power bandwidth (ζω) share one
@@ -718,6 +812,11 @@ fn finish_case(
     mut cache: LoopCache<'_>,
     df: Option<&RcsDescribing>,
 ) -> Result<CaseAnalysis, AnalysisError> {
+    for &w in grid {
+        if w.is_finite() && w > 0.0 {
+            cache.derive_blended(w);
+        }
+    }
     let mut loops = Vec::with_capacity(14);
     for cfg in CONFIGS {
         let closed = cfg.loops();
@@ -814,5 +913,41 @@ mod tests {
         let mut bad = l;
         bad[1][2] = c64::new(f64::NAN, 0.0);
         assert!(schur_loop(&bad, 0, &[1, 2]).re.is_nan());
+    }
+
+    /// The seven `blended` loops from one inverse equal seven Schur complements by faer's LU,
+    /// on random L (with zero leading pivots, so that rows must be exchanged) and on L with
+    /// small loops (|L| ~ 1e-6, where 1/Wᵢᵢ − 1 would lose six digits).
+    #[test]
+    fn all_loops_from_one_inverse_equal_their_schur_complements() {
+        let all = [0usize, 1, 2, 3, 4, 5, 6];
+        let mut worst = 0.0f64;
+        for seed in 0..300 {
+            let mut l = matrix(seed);
+            match seed % 3 {
+                1 => l[0][0] = c64::new(-1.0, 0.0),
+                2 => {
+                    for row in &mut l {
+                        for v in row.iter_mut() {
+                            *v *= 1e-6;
+                        }
+                    }
+                }
+                _ => {}
+            }
+            let got = all_loops_closed_round(&l);
+            for (i, g) in got.into_iter().enumerate() {
+                let others: Vec<usize> = all.iter().copied().filter(|&c| c != i).collect();
+                let want = reference(&l, i, &others);
+                let rel = (g - want).norm() / want.norm();
+                worst = worst.max(rel);
+                assert!(rel < 1e-10, "seed {seed}, loop {i}: {g} vs {want}");
+            }
+        }
+        // Random 7×7 I + L are mildly ill-conditioned at worst; rounding stays far inside.
+        assert!(worst > 0.0 && worst < 1e-10, "{worst:e}");
+        let mut bad = matrix(3);
+        bad[1][2] = c64::new(f64::NAN, 0.0);
+        assert!(all_loops_closed_round(&bad).iter().all(|z| z.re.is_nan()));
     }
 }
