@@ -431,9 +431,11 @@ impl LoopCache<'_> {
         if point.n_derived != 0 {
             return;
         }
-        let all: [usize; 7] = [0, 1, 2, 3, 4, 5, 6];
         for (i, v) in all_loops_closed_round(&point.l).into_iter().enumerate() {
-            let others: Vec<usize> = all.iter().copied().filter(|&c| c != i).collect();
+            let mut others = [0usize; 6];
+            for (slot, c) in others.iter_mut().zip((0..7).filter(|&c| c != i)) {
+                *slot = c;
+            }
             point.derived[i] = (loop_key(i, &others), v);
         }
         point.n_derived = 7;
@@ -566,6 +568,8 @@ pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
         row[r].re += 1.0;
     }
     let mut perm = [0usize, 1, 2, 3, 4, 5, 6];
+    // Reciprocals of the pivots: one complex division each instead of one per use.
+    let mut inv_pivot = [zero; K];
     for col in 0..K {
         let mut piv = col;
         let mut best = cabs1(a[col][col]);
@@ -579,6 +583,7 @@ pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
         a.swap(col, piv);
         perm.swap(col, piv);
         let inv = a[col][col].inv();
+        inv_pivot[col] = inv;
         for row in col + 1..K {
             let f = a[row][col] * inv;
             a[row][col] = f;
@@ -608,7 +613,7 @@ pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
             for c in r + 1..K {
                 acc -= a[r][c] * w[k][c];
             }
-            w[k][r] = acc / a[r][r];
+            w[k][r] = acc * inv_pivot[r];
         }
     }
     let mut out = [zero; K];

@@ -340,7 +340,9 @@ pub fn loop_margins(
         freqs.sort_by(f64::total_cmp);
     }
     freqs.dedup();
-    let samples: Vec<Point> = freqs.iter().filter_map(|&w| probe.at(w)).collect();
+    // Sized up front: a filtered collect would grow (and copy) the vector ten times over.
+    let mut samples: Vec<Point> = Vec::with_capacity(freqs.len());
+    samples.extend(freqs.iter().filter_map(|&w| probe.at(w)));
 
     let mut scan = Scan {
         probe: &mut probe,
