@@ -493,7 +493,7 @@ pub fn schur_loop(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
     }
 }
 
-#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; a negation that takes NaN
+#[allow(clippy::needless_range_loop)] // parallel arrays indexed alike
 #[inline(always)]
 fn schur_loop_k<const K: usize>(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
     // Solve (I + L_SS) x = L_Si by Gaussian elimination with partial pivoting on the stack:
@@ -511,16 +511,7 @@ fn schur_loop_k<const K: usize>(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
         m[a][K] = row[i];
     }
     for col in 0..K {
-        let mut piv = col;
-        let mut best = cabs1(m[col][col]);
-        for r in col + 1..K {
-            let v = cabs1(m[r][col]);
-            // `!(v <= best)` also moves a NaN to the pivot, so it propagates to the result.
-            if !(v <= best) {
-                piv = r;
-                best = v;
-            }
-        }
+        let piv = pivot_row(&m, col);
         m.swap(col, piv);
         let inv = m[col][col].inv();
         for row in col + 1..K {
@@ -551,13 +542,31 @@ fn cabs1(z: c64) -> f64 {
     z.re.abs() + z.im.abs()
 }
 
+/// The row of the largest `|Re| + |Im|` in column `col` from row `col` down (partial
+/// pivoting as LAPACK's `zgetrf` chooses: as stable as the modulus, without a hypot).
+#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // rows by index; a negation that takes NaN
+#[inline(always)]
+fn pivot_row<const R: usize>(rows: &[[c64; 7]; R], col: usize) -> usize {
+    let mut piv = col;
+    let mut best = cabs1(rows[col][col]);
+    for r in col + 1..R {
+        let v = cabs1(rows[r][col]);
+        // `!(v <= best)` also moves a NaN to the pivot, so it propagates to the result.
+        if !(v <= best) {
+            piv = r;
+            best = v;
+        }
+    }
+    piv
+}
+
 /// The loop-at-a-time responses of all seven loops with the six others closed (the
 /// `blended` configuration), from one factorisation of I + L instead of seven Schur
 /// complements: with W = (I + L)⁻¹, the Schur complement gives 1/(1 + Lᵢ) = Wᵢᵢ, and
 /// L·W = I − W gives Lᵢ = (L·W)ᵢᵢ / Wᵢᵢ without the cancellation of 1/Wᵢᵢ − 1 where Lᵢ is
 /// small. About 40 % of the seven Schur complements' work; the results agree with
 /// [`schur_loop`] to rounding (see the tests).
-#[allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // parallel arrays indexed alike; a negation that takes NaN
+#[allow(clippy::needless_range_loop)] // parallel arrays indexed alike
 pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
     const K: usize = 7;
     let zero = c64::new(0.0, 0.0);
@@ -571,15 +580,7 @@ pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
     // Reciprocals of the pivots: one complex division each instead of one per use.
     let mut inv_pivot = [zero; K];
     for col in 0..K {
-        let mut piv = col;
-        let mut best = cabs1(a[col][col]);
-        for r in col + 1..K {
-            let v = cabs1(a[r][col]);
-            if !(v <= best) {
-                piv = r;
-                best = v;
-            }
-        }
+        let piv = pivot_row(&a, col);
         a.swap(col, piv);
         perm.swap(col, piv);
         let inv = a[col][col].inv();
