@@ -564,8 +564,8 @@ fn pivot_row<const R: usize>(rows: &[[c64; 7]; R], col: usize) -> usize {
 /// `blended` configuration), from one factorisation of I + L instead of seven Schur
 /// complements: with W = (I + L)⁻¹, the Schur complement gives 1/(1 + Lᵢ) = Wᵢᵢ, and
 /// L·W = I − W gives Lᵢ = (L·W)ᵢᵢ / Wᵢᵢ without the cancellation of 1/Wᵢᵢ − 1 where Lᵢ is
-/// small. About 40 % of the seven Schur complements' work; the results agree with
-/// [`schur_loop`] to rounding (see the tests).
+/// small. Cheaper than seven 6×6 eliminations (the rigid case went from 23.5 M to 21.2 M
+/// instructions); the results agree with [`schur_loop`] to rounding (see the tests).
 #[allow(clippy::needless_range_loop)] // parallel arrays indexed alike
 pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
     const K: usize = 7;
