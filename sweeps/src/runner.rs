@@ -835,6 +835,12 @@ pub fn run(
             let mut write_s = 0.0;
             let mut computed = 0u64;
             let mut last_update = started;
+            // A failed write stops the run. A directory removed between the check and the
+            // write fails the write (ENOENT): name the cause, not its symptom.
+            let fail = |e: io::Error| {
+                writer_failed.store(true, Ordering::SeqCst);
+                same_directory(&out, identity).err().unwrap_or(e)
+            };
             for (b, records, analysis_s) in rx {
                 let t0 = Instant::now();
                 let written = (|| -> io::Result<Vec<manifest::PartFile>> {
@@ -856,12 +862,7 @@ pub fn run(
                 })();
                 let files = match written {
                     Ok(f) => f,
-                    Err(e) => {
-                        writer_failed.store(true, Ordering::SeqCst);
-                        // A directory removed between the check and the write fails the write
-                        // (ENOENT): name the cause, not its symptom.
-                        return Err(same_directory(&out, identity).err().unwrap_or(e));
-                    }
+                    Err(e) => return Err(fail(e)),
                 };
                 let failed = records.iter().filter(|r| r.outcome.is_err()).count() as u64;
                 let part = Part {
@@ -888,8 +889,7 @@ pub fn run(
                 if let Err(e) = same_directory(&out, identity)
                     .and_then(|()| manifest::write_with(&*opts.storage, &manifest_path, &m))
                 {
-                    writer_failed.store(true, Ordering::SeqCst);
-                    return Err(same_directory(&out, identity).err().unwrap_or(e));
+                    return Err(fail(e));
                 }
                 let dt = t1.elapsed().as_secs_f64();
                 write_s += dt;

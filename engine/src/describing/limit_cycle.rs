@@ -464,9 +464,9 @@ impl ScanDf {
         let groups = blocks.div_ceil(GROUP_BLOCKS);
         let mut group_bounds = Vec::with_capacity(groups * nw);
         for g in 0..groups {
+            let rows = rows_of(g, GROUP_BLOCKS * BOUND_ROWS);
             for j in 0..nw {
-                let rows = rows_of(g, GROUP_BLOCKS * BOUND_ROWS);
-                group_bounds.push(DfBounds::over(&values, nw, rows, j));
+                group_bounds.push(DfBounds::over(&values, nw, rows.clone(), j));
             }
         }
         Ok(ScanDf {
