@@ -314,8 +314,13 @@ impl LogSpline {
 
     /// The spline at ω (clamped to the knots' range).
     pub fn eval(&self, w: f64) -> c64 {
+        self.eval_ln(w.ln())
+    }
+
+    /// The spline at `ln ω` (clamped to the knots' range).
+    pub fn eval_ln(&self, ln_w: f64) -> c64 {
         let n = self.x.len();
-        let t = w.ln().clamp(self.x[0], self.x[n - 1]);
+        let t = ln_w.clamp(self.x[0], self.x[n - 1]);
         let k = self.x.partition_point(|&x| x <= t).clamp(1, n - 1);
         let (x0, x1) = (self.x[k - 1], self.x[k]);
         let h = x1 - x0;
@@ -340,8 +345,8 @@ pub fn check_loop_polished(
     match (&df.tables[axis], scan) {
         (Some(table), Some(scan)) => find_limit_cycles_polished(
             &mut *l,
-            |w| approx.eval(w),
-            |a, w| table.interpolate(a, w),
+            |ln_w| approx.eval_ln(ln_w),
+            |ln_a, ln_w| table.interpolate_ln(ln_a, ln_w),
             scan,
             &scan_options(df),
         ),

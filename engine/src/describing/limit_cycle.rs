@@ -277,10 +277,14 @@ fn cycles_of(roots: Vec<(Point, [c64; 2])>) -> Vec<LimitCycle> {
 /// shared by every loop of a case), so the starts and crossings are the exact search's.
 /// Where a polish fails, or starts exist but the approximate search finds no root, that part
 /// falls back to the exact search.
+///
+/// Unlike `exact` (called with ω), `approx_ln` is called with `ln ω` and `df_ln` with
+/// `(ln a, ln ω)`, the coordinates the search works in: an interpolant in those coordinates
+/// then costs no `exp`/`ln` round trip per call.
 pub fn find_limit_cycles_polished<L, A, N>(
     mut exact: L,
-    approx: A,
-    df: N,
+    approx_ln: A,
+    df_ln: N,
     scan_df: &ScanDf,
     options: &LimitCycleOptions,
 ) -> Result<LimitCycleResult, DescribingError>
@@ -295,8 +299,10 @@ where
         .map(|&w| (w.to_bits(), exact(w)))
         .collect();
     // Stage 1: the search on the interpolant (the exact L at the scan nodes).
-    let mut a = Solver::new(approx, &df, options);
+    let mut a = Solver::new(approx_ln, &df_ln, options);
     a.memoise = false;
+    a.l_takes_ln = true;
+    a.n_takes_ln = true;
     a.scan_known(scan_df, &exact_at_nodes);
     let starts = a.newton_starts();
     let approx_roots = a.roots_from(&starts);
@@ -312,7 +318,8 @@ where
     drop(a);
 
     // Stage 2: polish on the exact L.
-    let mut b = Solver::new(&mut exact, &df, options);
+    let mut b = Solver::new(&mut exact, &df_ln, options);
+    b.n_takes_ln = true;
     b.l_cache.extend(exact_at_nodes.iter().copied());
     b.grid = grid;
     let mut roots: Vec<(Point, [c64; 2])> = Vec::new();
@@ -403,7 +410,8 @@ pub struct ScanDf {
     /// Per (group of [`GROUP_BLOCKS`] blocks, column), group-major: the bounds over all the
     /// rows of the group's blocks.
     group_bounds: Vec<DfBounds>,
-    /// `false`: every block is visited (see [`ScanDf::visiting_every_node`]).
+    /// `false`: every block is visited and every crossing ranked (see
+    /// [`ScanDf::visiting_every_node`]).
     cull: bool,
 }
 
@@ -480,8 +488,8 @@ impl ScanDf {
         })
     }
 
-    /// The same values, with every node visited by the searches: the reference that the
-    /// bounded visit must reproduce exactly.
+    /// The same values, with every node visited by the searches and every margin-curve
+    /// crossing ranked: the reference that the bounded visit must reproduce exactly.
     pub fn visiting_every_node(mut self) -> ScanDf {
         self.cull = false;
         self
@@ -519,9 +527,15 @@ impl LoopGainBounds {
             return LoopGainBounds::EMPTY;
         }
         const WIDEN: f64 = 1e-12;
+        // s is finite and lo ≤ hi are finite, so the products are ordered by the sign of s
+        // (rounding is monotone); no NaN-aware min/max is needed.
         let scale = |s: f64, (lo, hi): (f64, f64)| {
             let (a, b) = (s * lo, s * hi);
-            (a.min(b), a.max(b))
+            if s >= 0.0 {
+                (a, b)
+            } else {
+                (b, a)
+            }
         };
         let sum = |(a, b): (f64, f64), (c, d): (f64, f64)| (a + c, b + d);
         let widen = |(lo, hi): (f64, f64), by: f64| {
@@ -534,12 +548,10 @@ impl LoopGainBounds {
         let (re, im) = if n.re.0 > n.re.1 {
             (EMPTY, EMPTY)
         } else {
-            let big =
-                n.re.0
-                    .abs()
-                    .max(n.re.1.abs())
-                    .max(n.im.0.abs())
-                    .max(n.im.1.abs());
+            let big = [n.re.0, n.re.1, n.im.0, n.im.1]
+                .map(f64::abs)
+                .into_iter()
+                .fold(0.0, |m, x| if x > m { x } else { m });
             let by = WIDEN * (l.re.abs() + l.im.abs()) * big;
             (
                 widen(sum(scale(l.re, n.re), scale(-l.im, n.im)), by),
@@ -552,7 +564,11 @@ impl LoopGainBounds {
     }
 
     fn union(self, o: LoopGainBounds) -> LoopGainBounds {
-        let u = |(a, b): (f64, f64), (c, d): (f64, f64)| (a.min(c), b.max(d));
+        // Plain comparisons (one instruction each): a NaN bound, which `of` never makes, would
+        // propagate or be dropped, and `meets` lets a NaN through.
+        let u = |(a, b): (f64, f64), (c, d): (f64, f64)| {
+            (if c < a { c } else { a }, if d > b { d } else { b })
+        };
         LoopGainBounds {
             re: u(self.re, o.re),
             im: u(self.im, o.im),
@@ -617,17 +633,27 @@ impl<'s> Grid<'s> {
             // A group's bounds contain its blocks' (interval products are monotone in their
             // operands, and the widening grows with them), so a column where the group
             // reaches nothing leaves every block of it unflagged: only the others are tested.
+            let mut group_reaches = vec![false; nw];
             for g in 0..blocks.div_ceil(GROUP_BLOCKS) {
                 let mut here = at(&df.group_bounds, g, 0);
-                for j in 0..nw {
+                for (j, reaches) in group_reaches.iter_mut().enumerate() {
                     let next = at(&df.group_bounds, g, j + 1);
-                    if reach(here, next) != 0 {
-                        for b in g * GROUP_BLOCKS..((g + 1) * GROUP_BLOCKS).min(blocks) {
-                            flags[b * nw + j] =
-                                reach(at(&df.bounds, b, j), at(&df.bounds, b, j + 1));
-                        }
-                    }
+                    *reaches = reach(here, next) != 0;
                     here = next;
+                }
+                for b in g * GROUP_BLOCKS..((g + 1) * GROUP_BLOCKS).min(blocks) {
+                    // A block's bounds at column j + 1, kept for the next column (the
+                    // columns a group reaches come in runs).
+                    let mut kept: Option<(usize, LoopGainBounds)> = None;
+                    for j in (0..nw).filter(|&j| group_reaches[j]) {
+                        let here = match kept {
+                            Some((k, bounds)) if k == j => bounds,
+                            _ => at(&df.bounds, b, j),
+                        };
+                        let next = at(&df.bounds, b, j + 1);
+                        flags[b * nw + j] = reach(here, next);
+                        kept = Some((j + 1, next));
+                    }
                 }
             }
         }
@@ -648,7 +674,9 @@ impl<'s> Grid<'s> {
     /// anything for the searches in `flag`, block by block (rows of each block in order).
     fn nodes_that_may_hold(&self, flag: u8) -> Vec<Node> {
         let (na, nw) = (self.df.amplitude_points, self.df.freq_points);
-        let mut nodes = Vec::new();
+        // Sized up front (a few thousand nodes would regrow it a dozen times).
+        let flagged = self.flags.iter().filter(|&&f| f & flag != 0).count();
+        let mut nodes = Vec::with_capacity(flagged * (BOUND_ROWS + 1));
         for b in 0..self.blocks {
             // The rows whose block this is: its bounds also cover the next block's first
             // row, which the cells and edges of its last row reach.
@@ -738,6 +766,64 @@ fn phase_objective(g: c64) -> f64 {
     wrap_pi(g.arg() + PI).abs()
 }
 
+/// A bound on a margin curve's objective, prepared so that testing a node against it needs no
+/// `ln` or `atan2`: the edge scan ranks crossings by an objective interpolated between the
+/// two ends, and once it holds enough candidates an edge whose ends both exceed the worst of
+/// them cannot rank among them.
+#[derive(Clone, Copy)]
+struct ObjectiveBound {
+    /// The bound, widened by 1e-9 relative and absolute (far above the rounding of the
+    /// objectives, of their interpolation and of the tests below).
+    value: f64,
+    /// `cos(value)`: the phase objective (the angle θ ∈ [0, π] from the negative real axis)
+    /// exceeds `value` where `cos θ = −Re g/|g|` is below this.
+    cos: f64,
+    /// `|ln |g||` exceeds `value` where `|g|²` is outside `[lo2, hi2]` (0 and ∞: no test).
+    lo2: f64,
+    hi2: f64,
+}
+
+impl ObjectiveBound {
+    fn new(bound: f64) -> ObjectiveBound {
+        let value = bound + 1e-9 * (1.0 + bound.abs());
+        let (lo2, hi2) = ((-2.0 * value).exp(), (2.0 * value).exp());
+        ObjectiveBound {
+            value,
+            cos: if value < PI {
+                value.cos() - 1e-12
+            } else {
+                -2.0
+            },
+            lo2: if lo2 > 1e-280 {
+                lo2 * (1.0 - 1e-12)
+            } else {
+                0.0
+            },
+            hi2: if hi2 < 1e280 {
+                hi2 * (1.0 + 1e-12)
+            } else {
+                f64::INFINITY
+            },
+        }
+    }
+}
+
+/// Whether [`gain_objective`]`(g)` certainly exceeds `b`.
+fn gain_objective_exceeds(g: c64, b: &ObjectiveBound) -> bool {
+    if !(g.re < 0.0) {
+        // The objective is +∞ (ranked as 1e300).
+        return b.value < 1e300;
+    }
+    let m2 = g.re * g.re + g.im * g.im;
+    m2 < b.lo2 || m2 > b.hi2
+}
+
+/// Whether [`phase_objective`]`(g)` certainly exceeds `b`.
+fn phase_objective_exceeds(g: c64, b: &ObjectiveBound) -> bool {
+    // NaN (g = 0) compares false: no claim.
+    -g.re / modulus(g) < b.cos
+}
+
 /// Central-difference step in `(ln a, ln ω)`.
 const FD_STEP: f64 = 1e-6;
 /// Roots closer than this in `(ln a, ln ω)` are one root.
@@ -759,6 +845,8 @@ struct Curve {
     constraint: fn(c64) -> f64,
     sign: fn(c64) -> i8,
     objective: fn(c64) -> f64,
+    /// Whether `objective` certainly exceeds a bound (false where not certain).
+    exceeds: fn(c64, &ObjectiveBound) -> bool,
     block: u8,
 }
 
@@ -767,6 +855,7 @@ const NEGATIVE_REAL: Curve = Curve {
     constraint: gain_constraint,
     sign: gain_sign,
     objective: gain_objective,
+    exceeds: gain_objective_exceeds,
     block: BLOCK_NEGATIVE_REAL,
 };
 
@@ -775,6 +864,7 @@ const UNIT_CIRCLE: Curve = Curve {
     constraint: phase_constraint,
     sign: phase_sign,
     objective: phase_objective,
+    exceeds: phase_objective_exceeds,
     block: BLOCK_UNIT_CIRCLE,
 };
 
@@ -794,6 +884,11 @@ struct Solver<'o, L, N> {
     l_cache: HashMap<u64, c64, BuildHasherDefault<FreqHasher>>,
     /// Whether to use `l_cache`: not for an `L` cheaper than the lookup (an interpolant).
     memoise: bool,
+    /// `l` takes `ln ω` rather than `ω`; `n` takes `(ln a, ln ω)` rather than `(a, ω)`.
+    l_takes_ln: bool,
+    n_takes_ln: bool,
+    /// The last [`loop_gain`](Self::loop_gain) evaluated, and where.
+    last_gain: Option<(Point, Option<c64>)>,
 }
 
 type Point = [f64; 2];
@@ -829,6 +924,9 @@ where
             grid: None,
             l_cache: HashMap::default(),
             memoise: true,
+            l_takes_ln: false,
+            n_takes_ln: false,
+            last_gain: None,
         }
     }
 
@@ -852,17 +950,41 @@ where
     }
 
     fn loop_tf(&mut self, w: f64) -> c64 {
-        if !self.memoise {
-            return (self.l)(w);
-        }
+        let takes_ln = self.l_takes_ln;
         let l = &mut self.l;
-        *self.l_cache.entry(w.to_bits()).or_insert_with(|| l(w))
+        let mut eval = || if takes_ln { l(w.ln()) } else { l(w) };
+        if !self.memoise {
+            return eval();
+        }
+        *self.l_cache.entry(w.to_bits()).or_insert_with(eval)
     }
 
     /// `L(jω)·N(a, ω)` at `x = (ln a, ln ω)`.
     fn loop_gain(&mut self, x: Point) -> Option<c64> {
-        let (a, w) = (x[0].exp(), x[1].exp());
-        let g = self.loop_tf(w) * (self.n)(a, w);
+        // The searches often ask again for the point they just evaluated (a curve point found
+        // by a root search, then its objective).
+        if let Some((at, g)) = self.last_gain {
+            if at == x {
+                return g;
+            }
+        }
+        let g = self.eval_loop_gain(x);
+        self.last_gain = Some((x, g));
+        g
+    }
+
+    fn eval_loop_gain(&mut self, x: Point) -> Option<c64> {
+        let l = if self.l_takes_ln && !self.memoise {
+            (self.l)(x[1])
+        } else {
+            self.loop_tf(x[1].exp())
+        };
+        let n = if self.n_takes_ln {
+            (self.n)(x[0], x[1])
+        } else {
+            (self.n)(x[0].exp(), x[1].exp())
+        };
+        let g = l * n;
         (g.re.is_finite() && g.im.is_finite()).then_some(g)
     }
 
@@ -994,10 +1116,9 @@ where
             return None;
         }
         let f = &f[..k];
+        // The values are finite: plain comparisons, not NaN-aware min/max.
         let spans = |part: fn(&c64) -> f64| {
-            let lo = f.iter().map(part).fold(f64::INFINITY, f64::min);
-            let hi = f.iter().map(part).fold(f64::NEG_INFINITY, f64::max);
-            lo <= 0.0 && hi >= 0.0
+            f.iter().any(|z| part(z) <= 0.0) && f.iter().any(|z| part(z) >= 0.0)
         };
         if !(spans(|z| z.re) && spans(|z| z.im)) {
             return None;
@@ -1149,12 +1270,28 @@ where
             constraint,
             sign,
             objective,
+            exceeds,
             block,
         } = curve;
         let (na, nw) = (self.options.amplitude_points, self.options.freq_points);
-        // Edge crossings with an interpolated objective for ranking.
+        // Edge crossings with an interpolated objective for ranking, in the order: by
+        // estimate, ties in row-major order of the edges (each node's edge along the
+        // amplitude first), whatever order the blocks were visited in.
         // (estimated objective, node, neighbouring node)
-        let mut crossings: Vec<(f64, Node, Node)> = Vec::new();
+        let edge = |c: &(f64, Node, Node)| (c.1, c.2 .0 == c.1 .0);
+        let order = |a: &(f64, Node, Node), b: &(f64, Node, Node)| {
+            a.0.total_cmp(&b.0).then_with(|| edge(a).cmp(&edge(b)))
+        };
+        // Only the first `keep` are refined. The list is cut back to them whenever it grows to
+        // four times that; the worst kept estimate then bounds what can still rank among
+        // them. An estimate lies between its two ends' objectives (t ∈ [0, 1]), so an edge
+        // whose ends both exceed the bound is skipped, which keeps the same first `keep`.
+        // A visit of every node ([`ScanDf::visiting_every_node`]) ranks every crossing
+        // instead: the reference the pruned ranking is tested against.
+        let prune = self.grid.as_ref().is_some_and(|g| g.df.cull);
+        let keep = 4 * MARGIN_CANDIDATES;
+        let mut crossings: Vec<(f64, Node, Node)> = Vec::with_capacity(4 * keep);
+        let mut bound: Option<ObjectiveBound> = None;
         for (i, j) in self.nodes_that_may_hold(block) {
             let Some(gp) = self.at(i, j) else { continue };
             let sp = sign(gp);
@@ -1172,15 +1309,20 @@ where
                 {
                     continue;
                 }
+                if bound.is_some_and(|b| exceeds(gp, &b) && exceeds(gq, &b)) {
+                    continue;
+                }
                 let t = if cp == cq { 0.5 } else { cp / (cp - cq) };
                 let estimate = (1.0 - t) * objective(gp).min(1e300) + t * objective(gq).min(1e300);
                 crossings.push((estimate, (i, j), (ii, jj)));
+                if prune && crossings.len() == 4 * keep {
+                    crossings.select_nth_unstable_by(keep - 1, order);
+                    crossings.truncate(keep);
+                    bound = Some(ObjectiveBound::new(crossings[keep - 1].0));
+                }
             }
         }
-        // By estimate; ties in row-major order of the edges (each node's edge along the
-        // amplitude first), whatever order the blocks were visited in.
-        let edge = |c: &(f64, Node, Node)| (c.1, c.2 .0 == c.1 .0);
-        crossings.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| edge(a).cmp(&edge(b))));
+        crossings.sort_by(order);
 
         let mut best: Option<(f64, Point, c64)> = None;
         let consider = |value: f64, x: Point, g: c64, best: &mut Option<(f64, Point, c64)>| {
@@ -1189,7 +1331,7 @@ where
             }
         };
         let mut refined: Vec<(f64, Point)> = Vec::new();
-        for &(_, (i, j), (ii, jj)) in crossings.iter().take(4 * MARGIN_CANDIDATES) {
+        for &(_, (i, j), (ii, jj)) in crossings.iter().take(keep) {
             let (p, q) = (self.node(i, j), self.node(ii, jj));
             let (Some(gp), Some(gq)) = (self.at(i, j), self.at(ii, jj)) else {
                 continue;
@@ -1812,6 +1954,65 @@ mod tests {
         // Table error ≤ h²/8 ≈ 4e-4 in N, hence in a.
         assert!((r.cycles[0].amplitude / a0 - 1.0).abs() < 5e-4);
         assert!((r.cycles[0].freq_rad_s / 10f64.sqrt() - 1.0).abs() < 1e-9);
+    }
+
+    /// The prepared bound tests of the margin-curve ranking are sound (a node said to exceed
+    /// the bound does) and tight (a node exceeding it by 1e-6 is said to), over gains from
+    /// 1e-200 to 1e200 at every angle and bounds from 0 to past where the tests switch off.
+    #[test]
+    fn objective_bound_tests_are_sound_and_tight() {
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut uniform = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut tested = [0usize; 2];
+        for n in 0..200_000 {
+            // Bounds near the objectives that matter (0–3), and a few past the switch-offs.
+            let bound = if uniform() < 0.9 {
+                3.5 * uniform()
+            } else {
+                500.0 * uniform()
+            };
+            let b = ObjectiveBound::new(bound);
+            // Gains anywhere, or (half of them) with one objective within 1e-3 of the bound.
+            let near = bound + 2e-3 * (uniform() - 0.5);
+            let side = if uniform() < 0.5 { -1.0 } else { 1.0 };
+            let g = match n % 4 {
+                0 | 1 => c64::from_polar(
+                    10f64.powf(400.0 * uniform() - 200.0),
+                    2.0 * PI * uniform() - PI,
+                ),
+                2 => -c64::from_polar((side * near).exp(), 0.5 * PI * (uniform() - 0.5)),
+                _ => -c64::from_polar(10f64.powf(4.0 * uniform() - 2.0), side * near),
+            };
+            for (k, (objective, exceeds)) in [
+                (
+                    gain_objective as fn(c64) -> f64,
+                    gain_objective_exceeds as fn(c64, &ObjectiveBound) -> bool,
+                ),
+                (phase_objective, phase_objective_exceeds),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                let value = objective(g).min(1e300);
+                let said = exceeds(g, &b);
+                assert!(!said || value > bound, "{k}: g = {g}, bound {bound}");
+                let usable = if k == 0 {
+                    b.lo2 > 0.0 && b.hi2 < f64::INFINITY
+                } else {
+                    b.value < PI
+                };
+                if usable && value > bound + 1e-6 * (1.0 + bound) {
+                    assert!(said, "{k}: g = {g} ({value}) not said to exceed {bound}");
+                    tested[k] += 1;
+                }
+            }
+        }
+        assert!(tested.iter().all(|&t| t > 10_000), "{tested:?}");
     }
 
     #[test]

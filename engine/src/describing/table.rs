@@ -46,8 +46,78 @@ pub struct DfTable {
     values: Vec<c64>,
     /// `ln` of the two axes: the interpolation is in `(ln a, ln ω)`, and a search calls it
     /// at every step.
-    ln_amplitudes: Vec<f64>,
-    ln_freqs: Vec<f64>,
+    ln_amplitudes: LnAxis,
+    ln_freqs: LnAxis,
+}
+
+/// One axis of a [`DfTable`] in `ln`, with a bucket index over it: a point's bracket is read
+/// from its bucket and corrected by a step or two, not searched for (the searches call the
+/// interpolation at every step).
+#[derive(Debug, Clone, PartialEq)]
+struct LnAxis {
+    ln: Vec<f64>,
+    /// `BUCKETS_PER_INTERVAL · (n − 1)` equal buckets over `[ln[0], ln[n − 1]]` per unit of
+    /// `ln`.
+    inv_width: f64,
+    /// Per bucket, the last node at or below the bucket's start.
+    bucket: Vec<u32>,
+}
+
+/// Buckets per interval of the axis: with nodes clustered where N changes fast (the RCS
+/// amplitude axis is dense at the thresholds), a few nodes share a bucket.
+const BUCKETS_PER_INTERVAL: usize = 4;
+
+impl LnAxis {
+    fn new(v: &[f64]) -> LnAxis {
+        let ln: Vec<f64> = v.iter().map(|x| x.ln()).collect();
+        let n = ln.len();
+        let (mut inv_width, mut bucket) = (0.0, Vec::new());
+        let span = if n >= 2 { ln[n - 1] - ln[0] } else { 0.0 };
+        // An axis that is not increasing has no buckets; validation rejects it anyway.
+        if span > 0.0 && span.is_finite() {
+            let m = BUCKETS_PER_INTERVAL * (n - 1);
+            inv_width = m as f64 / span;
+            bucket = (0..m)
+                .map(|b| {
+                    let x = ln[0] + b as f64 / inv_width;
+                    ln.partition_point(|&g| g <= x).clamp(1, n - 1) as u32 - 1
+                })
+                .collect();
+        }
+        LnAxis {
+            ln,
+            inv_width,
+            bucket,
+        }
+    }
+
+    /// Bracketing index and weight of `lx` (clamped to the axis); `lx` must not be NaN.
+    /// The bracket is the one a binary search gives (the last node at or below `lx`), whatever
+    /// the rounding of the bucket arithmetic: the bucket's node is only a first guess.
+    fn locate(&self, lx: f64) -> (usize, f64) {
+        let g = &self.ln;
+        let n = g.len();
+        if n == 1 || lx <= g[0] {
+            return (0, 0.0);
+        }
+        if lx >= g[n - 1] {
+            return (n - 2, 1.0);
+        }
+        // Here g[0] < lx < g[n − 1]: the bracket k has g[k] ≤ lx < g[k + 1], k ≤ n − 2.
+        let b = ((lx - g[0]) * self.inv_width) as usize;
+        let mut k = match self.bucket.get(b.min(self.bucket.len().saturating_sub(1))) {
+            Some(&k) => k as usize,
+            None => g.partition_point(|&x| x <= lx) - 1,
+        };
+        while k + 2 < n && g[k + 1] <= lx {
+            k += 1;
+        }
+        while g[k] > lx {
+            k -= 1;
+        }
+        let (lo, hi) = (g[k], g[k + 1]);
+        (k, (lx - lo) / (hi - lo))
+    }
 }
 
 fn check_axis(what: &'static str, v: &[f64]) -> Result<(), DescribingError> {
@@ -63,22 +133,6 @@ fn check_axis(what: &'static str, v: &[f64]) -> Result<(), DescribingError> {
     Ok(())
 }
 
-/// Bracketing index and weight of `ln x` on the `ln` of a sorted grid (clamped).
-fn locate(ln_grid: &[f64], x: f64) -> (usize, f64) {
-    let n = ln_grid.len();
-    let lx = x.ln();
-    if n == 1 || lx <= ln_grid[0] {
-        return (0, 0.0);
-    }
-    if lx >= ln_grid[n - 1] {
-        return (n - 2, 1.0);
-    }
-    // First index with ln_grid[k] > ln x, so ln_grid[k-1] ≤ ln x < ln_grid[k].
-    let k = ln_grid.partition_point(|&g| g <= lx);
-    let (lo, hi) = (ln_grid[k - 1], ln_grid[k]);
-    (k - 1, (lx - lo) / (hi - lo))
-}
-
 impl DfTable {
     /// Table from explicit values (validated).
     pub fn new(
@@ -87,8 +141,8 @@ impl DfTable {
         values: Vec<c64>,
     ) -> Result<Self, DescribingError> {
         let t = Self {
-            ln_amplitudes: amplitudes.iter().map(|a| a.ln()).collect(),
-            ln_freqs: freqs.iter().map(|w| w.ln()).collect(),
+            ln_amplitudes: LnAxis::new(&amplitudes),
+            ln_freqs: LnAxis::new(&freqs),
             amplitudes,
             freqs,
             values,
@@ -258,12 +312,18 @@ impl DfTable {
     /// Bilinear interpolation in `(ln a, ln ω)`, clamped to the grid; NaN at a NaN
     /// amplitude or frequency.
     pub fn interpolate(&self, a: f64, omega: f64) -> c64 {
+        self.interpolate_ln(a.ln(), omega.ln())
+    }
+
+    /// [`interpolate`](Self::interpolate) at `(ln a, ln ω)`, for searches that work in those
+    /// coordinates (no `exp`/`ln` round trip per call).
+    pub fn interpolate_ln(&self, ln_a: f64, ln_omega: f64) -> c64 {
         let nw = self.freqs.len();
-        if a.is_nan() || omega.is_nan() {
+        if ln_a.is_nan() || ln_omega.is_nan() {
             return c64::new(f64::NAN, f64::NAN);
         }
-        let (i, s) = locate(&self.ln_amplitudes, a);
-        let (j, t) = locate(&self.ln_freqs, omega);
+        let (i, s) = self.ln_amplitudes.locate(ln_a);
+        let (j, t) = self.ln_freqs.locate(ln_omega);
         let at = |i: usize, j: usize| self.values[i * nw + j];
         let i1 = (i + 1).min(self.amplitudes.len() - 1);
         let j1 = (j + 1).min(nw - 1);
@@ -283,7 +343,7 @@ impl DfTable {
             .iter()
             .map(|&w| {
                 (!w.is_nan()).then(|| {
-                    let (j, t) = locate(&self.ln_freqs, w);
+                    let (j, t) = self.ln_freqs.locate(w.ln());
                     (j, (j + 1).min(nw - 1), t)
                 })
             })
@@ -294,7 +354,7 @@ impl DfTable {
                 out.extend(std::iter::repeat_n(nan, freqs.len()));
                 continue;
             }
-            let (i, s) = locate(&self.ln_amplitudes, a);
+            let (i, s) = self.ln_amplitudes.locate(a.ln());
             let i1 = (i + 1).min(self.amplitudes.len() - 1);
             let (r0, r1) = (&self.values[i * nw..], &self.values[i1 * nw..]);
             out.extend(cols.iter().map(|c| match *c {
@@ -317,6 +377,52 @@ mod tests {
     use super::super::pwm::PulseWidthModulator;
     use super::*;
     use std::f64::consts::PI;
+
+    /// The bucketed bracket is the binary search's, at nodes, next to them (one ulp either
+    /// side), between them and outside the axis, on equally and unequally spaced axes.
+    #[test]
+    fn computed_bracket_equals_the_binary_search() {
+        let search = |ln: &[f64], lx: f64| -> (usize, f64) {
+            let n = ln.len();
+            if n == 1 || lx <= ln[0] {
+                return (0, 0.0);
+            }
+            if lx >= ln[n - 1] {
+                return (n - 2, 1.0);
+            }
+            let k = ln.partition_point(|&g| g <= lx) - 1;
+            (k, (lx - ln[k]) / (ln[k + 1] - ln[k]))
+        };
+        let uneven: Vec<f64> = (0..40).map(|i| 0.01 * 1.3f64.powi(i * i / 7 + i)).collect();
+        // The RCS amplitude axis: a cluster 1e-3 wide (relative) at a threshold, then
+        // log-spaced.
+        let mut clustered: Vec<f64> = (0..8)
+            .map(|k| 0.008 * (1.0 + 10f64.powf(-3.0 + 3.0 * k as f64 / 7.0)))
+            .collect();
+        clustered.extend(log_spaced(0.02, 30.0, 60).unwrap());
+        for v in [
+            log_spaced(2e-3, 1.0, 1000).unwrap(),
+            log_spaced(0.02, 12.0, 64).unwrap(),
+            log_spaced(0.5, 2.0, 2).unwrap(),
+            uneven,
+            clustered,
+        ] {
+            let axis = LnAxis::new(&v);
+            assert_eq!(axis.bucket.len(), BUCKETS_PER_INTERVAL * (v.len() - 1));
+            let mut probes = vec![f64::NEG_INFINITY, f64::INFINITY, axis.ln[0] - 1.0];
+            for (k, &g) in axis.ln.iter().enumerate() {
+                probes.extend([g, g.next_down(), g.next_up()]);
+                if let Some(&h) = axis.ln.get(k + 1) {
+                    probes.extend([0.5 * (g + h), g + 0.999 * (h - g)]);
+                }
+            }
+            for lx in probes {
+                let (got, want) = (axis.locate(lx), search(&axis.ln, lx));
+                assert_eq!(got.0, want.0, "bracket of {lx}");
+                assert_eq!(got.1.to_bits(), want.1.to_bits(), "weight at {lx}");
+            }
+        }
+    }
 
     #[test]
     fn reproduces_functions_bilinear_in_log_coordinates() {
