@@ -389,8 +389,10 @@ fn check_scan_len(scan_df: &ScanDf, options: &LimitCycleOptions) -> Result<(), D
 const BOUND_ROWS: usize = 16;
 
 /// Blocks per group: a group's bounds hold those of its blocks, so a column where the group
-/// can hold nothing skips all of them (most columns of most groups: 4 tests become 1).
-const GROUP_BLOCKS: usize = 4;
+/// can hold nothing skips all of them (most columns of most groups: 8 tests become 1). On the
+/// Shuttle loops 8 costs least: 4 tests more groups, 16 more blocks (2 % and 6 % more
+/// instructions per limit-cycle check).
+const GROUP_BLOCKS: usize = 8;
 
 /// The describing function at the nodes of a scan grid ([`scan_nodes`]), amplitude-major,
 /// with bounds of N over blocks of [`BOUND_ROWS`] + 1 consecutive rows in each column.
@@ -422,6 +424,8 @@ struct DfBounds {
     re: (f64, f64),
     im: (f64, f64),
     abs: (f64, f64),
+    /// The largest magnitude of the box's bounds (0 when empty).
+    big: f64,
 }
 
 const EMPTY: (f64, f64) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -433,6 +437,7 @@ impl DfBounds {
             re: EMPTY,
             im: EMPTY,
             abs: EMPTY,
+            big: 0.0,
         };
         for i in rows {
             let n = values[i * nw + j];
@@ -444,6 +449,7 @@ impl DfBounds {
             if n.re != 0.0 || n.im != 0.0 {
                 d.re = (d.re.0.min(n.re), d.re.1.max(n.re));
                 d.im = (d.im.0.min(n.im), d.im.1.max(n.im));
+                d.big = d.big.max(n.re.abs()).max(n.im.abs());
             }
         }
         d
@@ -538,8 +544,11 @@ impl LoopGainBounds {
             }
         };
         let sum = |(a, b): (f64, f64), (c, d): (f64, f64)| (a + c, b + d);
+        // Below 1e150 in both factors no product, sum or widening can overflow, so no NaN
+        // can arise and the checks are skipped.
+        let tame = l.re.abs() + l.im.abs() < 1e150 && n.big < 1e150;
         let widen = |(lo, hi): (f64, f64), by: f64| {
-            if lo.is_nan() || hi.is_nan() || by.is_nan() {
+            if !tame && (lo.is_nan() || hi.is_nan() || by.is_nan()) {
                 (f64::NEG_INFINITY, f64::INFINITY)
             } else {
                 (lo - by, hi + by)
@@ -548,11 +557,7 @@ impl LoopGainBounds {
         let (re, im) = if n.re.0 > n.re.1 {
             (EMPTY, EMPTY)
         } else {
-            let big = [n.re.0, n.re.1, n.im.0, n.im.1]
-                .map(f64::abs)
-                .into_iter()
-                .fold(0.0, |m, x| if x > m { x } else { m });
-            let by = WIDEN * (l.re.abs() + l.im.abs()) * big;
+            let by = WIDEN * (l.re.abs() + l.im.abs()) * n.big;
             (
                 widen(sum(scale(l.re, n.re), scale(-l.im, n.im)), by),
                 widen(sum(scale(l.re, n.im), scale(l.im, n.re)), by),
@@ -668,6 +673,26 @@ impl<'s> Grid<'s> {
     fn at(&self, i: usize, j: usize) -> Option<c64> {
         let g = self.l[j] * self.df.values[i * self.df.freq_points + j];
         (g.re.is_finite() && g.im.is_finite()).then_some(g)
+    }
+
+    /// The flagged (block, column) pairs of `flag` as (rows, column), in the order of
+    /// [`nodes_that_may_hold`](Self::nodes_that_may_hold).
+    fn flagged_block_columns(&self, flag: u8) -> Vec<(std::ops::Range<usize>, usize)> {
+        let (na, nw) = (self.df.amplitude_points, self.df.freq_points);
+        let mut out = Vec::new();
+        for b in 0..self.blocks {
+            let end = if b + 1 == self.blocks {
+                na
+            } else {
+                (b + 1) * BOUND_ROWS
+            };
+            for j in 0..nw {
+                if self.flags[b * nw + j] & flag != 0 {
+                    out.push((b * BOUND_ROWS..end, j));
+                }
+            }
+        }
+        out
     }
 
     /// The nodes (i, j) whose cell, node and edges to (i + 1, j) and (i, j + 1) may hold
@@ -1292,33 +1317,52 @@ where
         let keep = 4 * MARGIN_CANDIDATES;
         let mut crossings: Vec<(f64, Node, Node)> = Vec::with_capacity(4 * keep);
         let mut bound: Option<ObjectiveBound> = None;
-        for (i, j) in self.nodes_that_may_hold(block) {
-            let Some(gp) = self.at(i, j) else { continue };
-            let sp = sign(gp);
-            for (ii, jj) in [(i + 1, j), (i, j + 1)] {
-                if ii >= na || jj >= nw {
-                    continue;
-                }
-                let Some(gq) = self.at(ii, jj) else { continue };
-                // Both constraints certainly of one sign: their product is positive.
-                if sp != 0 && sp == sign(gq) {
-                    continue;
-                }
-                let (cp, cq) = (constraint(gp), constraint(gq));
-                if !(cp.is_finite() && cq.is_finite()) || cp * cq > 0.0 || (cp == 0.0 && cq == 0.0)
-                {
-                    continue;
-                }
-                if bound.is_some_and(|b| exceeds(gp, &b) && exceeds(gq, &b)) {
-                    continue;
-                }
-                let t = if cp == cq { 0.5 } else { cp / (cp - cq) };
-                let estimate = (1.0 - t) * objective(gp).min(1e300) + t * objective(gq).min(1e300);
-                crossings.push((estimate, (i, j), (ii, jj)));
-                if prune && crossings.len() == 4 * keep {
-                    crossings.select_nth_unstable_by(keep - 1, order);
-                    crossings.truncate(keep);
-                    bound = Some(ObjectiveBound::new(crossings[keep - 1].0));
+        // Each flagged block-column is walked down its rows, so that a node's value and sign,
+        // computed for its edge from the node above, serve again for its own edges.
+        let mut consider_edge = |gp: c64, cp: f64, gq: c64, p: Node, q: Node| {
+            let cq = constraint(gq);
+            if !(cp.is_finite() && cq.is_finite()) || cp * cq > 0.0 || (cp == 0.0 && cq == 0.0) {
+                return;
+            }
+            if bound.is_some_and(|b| exceeds(gp, &b) && exceeds(gq, &b)) {
+                return;
+            }
+            let t = if cp == cq { 0.5 } else { cp / (cp - cq) };
+            let estimate = (1.0 - t) * objective(gp).min(1e300) + t * objective(gq).min(1e300);
+            crossings.push((estimate, p, q));
+            if prune && crossings.len() == 4 * keep {
+                crossings.select_nth_unstable_by(keep - 1, order);
+                crossings.truncate(keep);
+                bound = Some(ObjectiveBound::new(crossings[keep - 1].0));
+            }
+        };
+        if let Some(grid) = &self.grid {
+            for (rows, j) in grid.flagged_block_columns(block) {
+                let mut below: Option<(Option<c64>, i8)> = None;
+                for i in rows {
+                    let (here, sp) = below
+                        .take()
+                        .unwrap_or_else(|| grid.at(i, j).map_or((None, 0), |g| (Some(g), sign(g))));
+                    let down = (i + 1 < na)
+                        .then(|| grid.at(i + 1, j).map_or((None, 0), |g| (Some(g), sign(g))));
+                    below = down;
+                    let Some(gp) = here else { continue };
+                    // Both constraints certainly of one sign: their product is positive.
+                    let mut cp = None;
+                    if let Some((Some(gq), sq)) = down {
+                        if !(sp != 0 && sp == sq) {
+                            let c = *cp.get_or_insert_with(|| constraint(gp));
+                            consider_edge(gp, c, gq, (i, j), (i + 1, j));
+                        }
+                    }
+                    if j + 1 < nw {
+                        if let Some(gq) = grid.at(i, j + 1) {
+                            if !(sp != 0 && sp == sign(gq)) {
+                                let c = *cp.get_or_insert_with(|| constraint(gp));
+                                consider_edge(gp, c, gq, (i, j), (i, j + 1));
+                            }
+                        }
+                    }
                 }
             }
         }
