@@ -675,12 +675,14 @@ impl<'s> Grid<'s> {
         (g.re.is_finite() && g.im.is_finite()).then_some(g)
     }
 
-    /// The flagged (block, column) pairs of `flag` as (rows, column), in the order of
-    /// [`nodes_that_may_hold`](Self::nodes_that_may_hold).
+    /// The (block, column) pairs flagged for the searches in `flag`, as (the block's rows,
+    /// column), block by block.
     fn flagged_block_columns(&self, flag: u8) -> Vec<(std::ops::Range<usize>, usize)> {
         let (na, nw) = (self.df.amplitude_points, self.df.freq_points);
         let mut out = Vec::new();
         for b in 0..self.blocks {
+            // The rows whose block this is: its bounds also cover the next block's first
+            // row, which the cells and edges of its last row reach.
             let end = if b + 1 == self.blocks {
                 na
             } else {
@@ -698,23 +700,11 @@ impl<'s> Grid<'s> {
     /// The nodes (i, j) whose cell, node and edges to (i + 1, j) and (i, j + 1) may hold
     /// anything for the searches in `flag`, block by block (rows of each block in order).
     fn nodes_that_may_hold(&self, flag: u8) -> Vec<Node> {
-        let (na, nw) = (self.df.amplitude_points, self.df.freq_points);
+        let columns = self.flagged_block_columns(flag);
         // Sized up front (a few thousand nodes would regrow it a dozen times).
-        let flagged = self.flags.iter().filter(|&&f| f & flag != 0).count();
-        let mut nodes = Vec::with_capacity(flagged * (BOUND_ROWS + 1));
-        for b in 0..self.blocks {
-            // The rows whose block this is: its bounds also cover the next block's first
-            // row, which the cells and edges of its last row reach.
-            let end = if b + 1 == self.blocks {
-                na
-            } else {
-                (b + 1) * BOUND_ROWS
-            };
-            for j in 0..nw {
-                if self.flags[b * nw + j] & flag != 0 {
-                    nodes.extend((b * BOUND_ROWS..end).map(|i| (i, j)));
-                }
-            }
+        let mut nodes = Vec::with_capacity(columns.iter().map(|(rows, _)| rows.len()).sum());
+        for (rows, j) in columns {
+            nodes.extend(rows.map(|i| (i, j)));
         }
         nodes
     }
@@ -1317,8 +1307,6 @@ where
         let keep = 4 * MARGIN_CANDIDATES;
         let mut crossings: Vec<(f64, Node, Node)> = Vec::with_capacity(4 * keep);
         let mut bound: Option<ObjectiveBound> = None;
-        // Each flagged block-column is walked down its rows, so that a node's value and sign,
-        // computed for its edge from the node above, serve again for its own edges.
         let mut consider_edge = |gp: c64, cp: f64, gq: c64, p: Node, q: Node| {
             let cq = constraint(gq);
             if !(cp.is_finite() && cq.is_finite()) || cp * cq > 0.0 || (cp == 0.0 && cq == 0.0) {
@@ -1336,6 +1324,8 @@ where
                 bound = Some(ObjectiveBound::new(crossings[keep - 1].0));
             }
         };
+        // Each flagged block-column is walked down its rows, so that a node's value and sign,
+        // computed for its edge from the node above, serve again for its own edges.
         if let Some(grid) = &self.grid {
             for (rows, j) in grid.flagged_block_columns(block) {
                 let mut below: Option<(Option<c64>, i8)> = None;
