@@ -65,6 +65,25 @@ fn usage() -> (f64, u64) {
     (0.0, 0)
 }
 
+/// Peak RSS (KiB) of this process's own address space. On Linux that is `VmHWM` of
+/// /proc/self/status: `ru_maxrss` also counts the parent's peak when the process was spawned
+/// (vfork shares the parent's memory until the exec, and the exec keeps its high-water mark),
+/// which made every child of a large `disperse bench` report the parent's peak.
+fn peak_rss_kib() -> u64 {
+    #[cfg(target_os = "linux")]
+    if let Some(kib) = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmHWM:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        })
+    {
+        return kib;
+    }
+    usage().1
+}
+
 fn sweep_of(model: Model, cases: u64, df: bool, domain: TimeDomain) -> Result<Sweep> {
     let mut spec = Spec::parse(DEFAULT_SPEC_NAME, DEFAULT_SPEC)?;
     spec.cases = cases;
@@ -203,7 +222,7 @@ fn rss_child(args: &BenchArgs) -> Result<()> {
     std::fs::remove_dir_all(&opts.out).ok();
     println!(
         "{}",
-        json!({"cases": args.cases, "peak_rss_kib": usage().1, "wall_s": wall})
+        json!({"cases": args.cases, "peak_rss_kib": peak_rss_kib(), "wall_s": wall})
     );
     Ok(())
 }
