@@ -345,3 +345,28 @@ fn print_cpu(r: &serde_json::Value) {
         r["bytes_per_case"].as_f64().unwrap(),
     );
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The peak follows this process's own memory: after touching 64 MiB more it is at least
+    /// the resident size before plus 64 MiB.
+    #[test]
+    #[cfg(target_os = "linux")]
+    fn peak_rss_counts_what_this_process_touches() {
+        let resident = || -> u64 {
+            let s = std::fs::read_to_string("/proc/self/status").unwrap();
+            let v = s.lines().find_map(|l| l.strip_prefix("VmRSS:")).unwrap();
+            v.trim().trim_end_matches("kB").trim().parse().unwrap()
+        };
+        let before = resident();
+        let block = vec![1u8; 64 << 20];
+        std::hint::black_box(&block);
+        let peak = peak_rss_kib();
+        assert!(
+            peak >= before + (64 << 10),
+            "resident {before} KiB, peak {peak} KiB"
+        );
+    }
+}

@@ -825,7 +825,7 @@ impl ObjectiveBound {
 
 /// Whether [`gain_objective`]`(g)` certainly exceeds `b`.
 fn gain_objective_exceeds(g: c64, b: &ObjectiveBound) -> bool {
-    if !(g.re < 0.0) {
+    if g.re >= 0.0 || g.re.is_nan() {
         // The objective is +∞ (ranked as 1e300).
         return b.value < 1e300;
     }
