@@ -65,23 +65,21 @@ fn usage() -> (f64, u64) {
     (0.0, 0)
 }
 
-/// Peak RSS (KiB) of this process's own address space. On Linux that is `VmHWM` of
-/// /proc/self/status: `ru_maxrss` also counts the parent's peak when the process was spawned
-/// (vfork shares the parent's memory until the exec, and the exec keeps its high-water mark),
-/// which made every child of a large `disperse bench` report the parent's peak.
+/// A `kB` field of /proc/self/status (Linux), e.g. `VmHWM` or `VmRSS`.
+fn proc_status_kib(key: &str) -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let value = status
+        .lines()
+        .find_map(|l| l.strip_prefix(key)?.strip_prefix(':'))?;
+    value.trim().trim_end_matches("kB").trim().parse().ok()
+}
+
+/// Peak RSS (KiB) of this process's own address space: `VmHWM` where /proc has it.
+/// `ru_maxrss` also counts the parent's peak when the process was spawned (vfork shares the
+/// parent's memory until the exec, and the exec keeps its high-water mark), which made every
+/// child of a large `disperse bench` report the parent's peak.
 fn peak_rss_kib() -> u64 {
-    #[cfg(target_os = "linux")]
-    if let Some(kib) = std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find_map(|l| l.strip_prefix("VmHWM:"))
-                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        })
-    {
-        return kib;
-    }
-    usage().1
+    proc_status_kib("VmHWM").unwrap_or_else(|| usage().1)
 }
 
 fn sweep_of(model: Model, cases: u64, df: bool, domain: TimeDomain) -> Result<Sweep> {
@@ -355,12 +353,7 @@ mod tests {
     #[test]
     #[cfg(target_os = "linux")]
     fn peak_rss_counts_what_this_process_touches() {
-        let resident = || -> u64 {
-            let s = std::fs::read_to_string("/proc/self/status").unwrap();
-            let v = s.lines().find_map(|l| l.strip_prefix("VmRSS:")).unwrap();
-            v.trim().trim_end_matches("kB").trim().parse().unwrap()
-        };
-        let before = resident();
+        let before = proc_status_kib("VmRSS").expect("VmRSS in /proc/self/status");
         let block = vec![1u8; 64 << 20];
         std::hint::black_box(&block);
         let peak = peak_rss_kib();
