@@ -435,6 +435,22 @@ fn foreign_and_existing_directories_are_refused() {
         "{err}"
     );
 
+    // A run started before the sampler contracts were versioned (its manifest has no
+    // `sampler_version`: version 1, whose Latin hypercube drew other cases) is not resumed.
+    let path = out.join("manifest.json");
+    let written = std::fs::read(&path).unwrap();
+    let mut m = manifest(&out, "manifest.json");
+    assert_eq!(m["sampler_version"], 2);
+    m.as_object_mut().unwrap().remove("sampler_version");
+    std::fs::write(&path, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
+    let (code, err) = stderr_of(&["sweep", &spec, "--out", path_str(&out), "--resume"]);
+    assert_eq!(code, Some(2));
+    assert!(
+        err.contains("different sweep") && err.contains("sampler version"),
+        "{err}"
+    );
+    std::fs::write(&path, written).unwrap();
+
     let (code, err) = stderr_of(&["sweep", &spec, "--out", path_str(&out), "--shard", "1/2"]);
     assert_eq!(code, Some(2));
     assert!(err.contains("same shard count"), "{err}");

@@ -17,11 +17,19 @@ pub use crate::results::PartFile;
 /// The format marker of a manifest.
 pub const FORMAT: &str = "disperse-results";
 
+fn first_sampler_version() -> u32 {
+    1
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
     pub format: String,
     pub schema_version: u32,
     pub engine_version: String,
+    /// Version of the sampler contracts (`sweeps/SPEC.md`) the cases were drawn under;
+    /// manifests written before it was recorded read as 1.
+    #[serde(default = "first_sampler_version")]
+    pub sampler_version: u32,
     pub spec: SpecInfo,
     pub vehicle: VehicleInfo,
     /// Cases of the whole sweep.

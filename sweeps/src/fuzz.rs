@@ -6,12 +6,7 @@ use std::sync::OnceLock;
 
 use disperse_engine::vehicle::{builtin, Vehicle};
 
-use crate::spec::{SamplerKind, Spec};
-
-/// Latin hypercube strata held in memory above which a spec is parsed but not resolved: the
-/// sampler keeps a permutation of every case per parameter (up to 10⁷ cases without `force`,
-/// by design), which would measure the allocator rather than the parser.
-pub const MAX_LHS_STRATA: u64 = 1 << 20;
+use crate::spec::Spec;
 
 fn shuttle() -> &'static Vehicle {
     static SHUTTLE: OnceLock<Vehicle> = OnceLock::new();
@@ -29,10 +24,6 @@ pub fn sweep(data: &[u8]) {
     let Ok(spec) = Spec::parse("fuzz.toml", &text) else {
         return;
     };
-    let strata = (spec.cases).saturating_mul(spec.params.len() as u64);
-    if spec.sampler == SamplerKind::Lhs && strata > MAX_LHS_STRATA {
-        return;
-    }
     let Ok(plan) = spec.resolve(shuttle()) else {
         return;
     };

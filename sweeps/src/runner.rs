@@ -532,6 +532,7 @@ fn new_manifest(sweep: &Sweep, opts: &RunOptions, threads: usize) -> Manifest {
         format: manifest::FORMAT.to_owned(),
         schema_version: results::SCHEMA_VERSION,
         engine_version: env!("CARGO_PKG_VERSION").to_owned(),
+        sampler_version: crate::sampler::SAMPLER_VERSION,
         spec: manifest::SpecInfo {
             name: sweep.spec.name.clone(),
             file: sweep.spec_file.clone(),
@@ -589,6 +590,7 @@ fn check_existing(opts: &RunOptions, fresh: &Manifest) -> Result<Option<Manifest
             ("spec", m.spec.sha256 == fresh.spec.sha256),
             ("vehicle file", m.vehicle.sha256 == fresh.vehicle.sha256),
             ("engine version", m.engine_version == fresh.engine_version),
+            ("sampler version", m.sampler_version == fresh.sampler_version),
             ("schema version", m.schema_version == fresh.schema_version),
         ];
         if let Some((differs, _)) = same.iter().find(|(_, ok)| !ok) {

@@ -8,10 +8,11 @@
 //! * **monte-carlo**: case k draws one `u64` per parameter, in parameter order, from the
 //!   ChaCha20 stream `case_stream(seed, k)` (see [`case_stream`]); each draw x becomes
 //!   u = (⌊x / 2¹¹⌋ + ½)·2⁻⁵³ ∈ (0, 1).
-//! * **lhs**: for each parameter d a permutation π_d of the `cases` strata is computed once
-//!   (Fisher–Yates from the ChaCha20 stream `lhs_stream(seed, d)`, see [`permutation`]);
-//!   case k takes u_d = (π_d[k] + w_d)/n with w_d the d-th unit draw of `case_stream(seed, k)`
-//!   (the same draws Monte Carlo would use).
+//! * **lhs**: for each parameter d a keyed permutation π_d of the `cases` strata, a Feistel
+//!   network with cycle walking whose round keys come from the ChaCha20 stream
+//!   `lhs_stream(seed, d)` ([`Permutation`]): constant memory and O(1) per case, whatever the
+//!   number of cases; case k takes u_d = (π_d(k) + w_d)/n with w_d the d-th unit draw of
+//!   `case_stream(seed, k)` (the same draws Monte Carlo would use).
 //! * **sobol**: the unscrambled Sobol sequence with the Joe–Kuo `new-joe-kuo-6` direction
 //!   numbers at 53 bits, in Gray-code order (the order of Joe and Kuo's reference program),
 //!   **skipping the all-zero first point**: case k is point k + 1 = 0.5, 0.75, 0.25, … in the
@@ -60,28 +61,71 @@ pub fn unit(x: u64) -> f64 {
     ((x >> 11) as f64 + 0.5) * (1.0 / (1u64 << 53) as f64)
 }
 
-/// Uniform integer in [0, m) by rejection: draws x until x < 2⁶⁴ − (2⁶⁴ mod m), then x mod m.
-pub fn below(rng: &mut ChaCha20Rng, m: u64) -> u64 {
-    assert!(m > 0);
-    let rem = (u64::MAX % m + 1) % m; // 2^64 mod m
-    loop {
-        let x = rng.next_u64();
-        if rem == 0 || x <= u64::MAX - rem {
-            return x % m;
-        }
-    }
+/// Version of these contracts, recorded in every manifest: a run is resumed only by the
+/// version that started it. 1: LHS by Fisher–Yates (a `u32` table per parameter);
+/// 2: LHS by the Feistel [`Permutation`].
+pub const SAMPLER_VERSION: u32 = 2;
+
+/// Rounds of the LHS Feistel network (four already make a pseudo-random permutation of a
+/// balanced network; eight leave no visible structure at any domain size).
+const LHS_ROUNDS: usize = 8;
+
+/// The LHS permutation π of the n strata of one parameter: a balanced Feistel network on
+/// 2h-bit words (h ≥ 1 the smallest with 4ʰ ≥ n), restricted to 0..n by cycle walking
+/// (π(k) is the first value of F(k), F(F(k)), … below n; since F is a bijection of the
+/// 2h-bit words, π is one of 0..n). Each round maps (L, R) to (R, L ⊕ (mix(R ⊕ key_r) mod 2ʰ))
+/// with x = L·2ʰ + R, `mix` the SplitMix64 finaliser and key_0 … key_7 the first eight `u64`
+/// draws of [`lhs_stream`]. Holds eleven words instead of n, and costs fewer than four
+/// network evaluations per case on average (4ʰ < 4n).
+#[derive(Debug, Clone)]
+pub struct Permutation {
+    n: u64,
+    half_bits: u32,
+    keys: [u64; LHS_ROUNDS],
 }
 
-/// The LHS permutation of n strata for dimension `dim`: start from the identity and, for
-/// i = n−1 down to 1, swap entries i and `below(rng, i + 1)` (Fisher–Yates).
-pub fn permutation(seed: u64, dim: u64, n: usize) -> Vec<u32> {
-    let mut rng = lhs_stream(seed, dim);
-    let mut p: Vec<u32> = (0..n as u32).collect();
-    for i in (1..n).rev() {
-        let j = below(&mut rng, i as u64 + 1) as usize;
-        p.swap(i, j);
+/// The SplitMix64 output function (Steele, Lea and Flood 2014).
+fn mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+impl Permutation {
+    /// The permutation of n ≥ 1 strata of dimension `dim`.
+    pub fn new(seed: u64, dim: u64, n: u64) -> Permutation {
+        assert!(n > 0, "a permutation of no strata");
+        let mut rng = lhs_stream(seed, dim);
+        let keys = std::array::from_fn(|_| rng.next_u64());
+        // Bits of n − 1 (at least 1), split into two halves of h bits each.
+        let bits = (u64::BITS - (n - 1).leading_zeros()).max(1);
+        Permutation {
+            n,
+            half_bits: bits.div_ceil(2),
+            keys,
+        }
     }
-    p
+
+    /// One pass of the network over the 2h-bit words.
+    fn network(&self, x: u64) -> u64 {
+        let h = self.half_bits;
+        let mask = (1u64 << h) - 1;
+        let (mut l, mut r) = (x >> h, x & mask);
+        for key in self.keys {
+            (l, r) = (r, l ^ (mix(r ^ key) & mask));
+        }
+        (l << h) | r
+    }
+
+    /// π(k), for k < n.
+    pub fn at(&self, k: u64) -> u64 {
+        assert!(k < self.n, "stratum {k} of {}", self.n);
+        let mut x = self.network(k);
+        while x >= self.n {
+            x = self.network(x);
+        }
+        x
+    }
 }
 
 /// Where case k lies along one parameter.
@@ -100,12 +144,12 @@ pub struct Sampler {
     seed: u64,
     cases: u64,
     levels: Vec<usize>,
-    lhs: Vec<Vec<u32>>,
+    lhs: Vec<Permutation>,
     sobol: Vec<Vec<u64>>,
 }
 
 impl Sampler {
-    /// Precomputes what the sampler needs (LHS permutations, Sobol direction numbers).
+    /// Precomputes what the sampler needs (LHS round keys, Sobol direction numbers).
     pub fn new(spec: &Spec) -> Sampler {
         let dims = spec.params.len();
         let levels = spec
@@ -115,7 +159,7 @@ impl Sampler {
             .collect();
         let lhs = if spec.sampler == SamplerKind::Lhs {
             (0..dims)
-                .map(|d| permutation(spec.seed, d as u64, spec.cases as usize))
+                .map(|d| Permutation::new(spec.seed, d as u64, spec.cases))
                 .collect()
         } else {
             Vec::new()
@@ -172,7 +216,7 @@ impl Sampler {
                     .iter()
                     .map(|perm| {
                         let w = unit(rng.next_u64());
-                        Coord::Unit((perm[k as usize] as f64 + w) / n)
+                        Coord::Unit((perm.at(k) as f64 + w) / n)
                     })
                     .collect()
             }

@@ -9,7 +9,7 @@ use disperse_engine::input::{Doc, InputError, Tbl};
 
 use crate::params::ParamPath;
 
-/// Largest grid (or Latin hypercube) accepted without `force = true`.
+/// Largest grid accepted without `force = true` (a larger one is more often a typo than a plan).
 pub const MAX_CASES_UNFORCED: u64 = 10_000_000;
 
 /// Largest number of Sobol dimensions (the Joe–Kuo `new-joe-kuo-6.21201` table).
@@ -384,17 +384,6 @@ impl Spec {
                 ));
             };
             match sampler {
-                SamplerKind::Lhs if n > MAX_CASES_UNFORCED && !force => {
-                    return Err(sweep.error(
-                        "cases",
-                        format!(
-                            "a Latin hypercube of {n} cases holds {n} strata per parameter in memory; more than {MAX_CASES_UNFORCED} needs `force = true`"
-                        ),
-                    ))
-                }
-                SamplerKind::Lhs if n > u32::MAX as u64 => {
-                    return Err(sweep.error("cases", format!("a Latin hypercube has at most {} cases", u32::MAX)))
-                }
                 SamplerKind::Sobol if n >= (1u64 << 53) - 1 => {
                     return Err(sweep.error("cases", "a Sobol sweep has fewer than 2^53 − 1 cases"))
                 }

@@ -3,8 +3,10 @@
 mod common;
 
 use common::{plan, shuttle, unit_spec};
-use disperse_sweeps::sampler::{permutation, sobol_directions, sobol_point};
+use disperse_sweeps::sampler::{sobol_directions, sobol_point, Permutation};
 use disperse_sweeps::{Shard, Spec};
+use rand_chacha::ChaCha20Rng;
+use rand_core::{RngCore, SeedableRng};
 
 const RANDOM: [&str; 3] = ["monte-carlo", "lhs", "sobol"];
 
@@ -79,11 +81,110 @@ fn lhs_hits_each_stratum_once() {
     for d in 0..6 {
         assert!(hit[d].iter().all(|&h| h == 1), "dimension {d}");
     }
-    // The permutations of different dimensions differ.
-    assert_ne!(permutation(5, 0, 100), permutation(5, 1, 100));
-    let mut sorted = permutation(5, 3, 1000);
-    sorted.sort_unstable();
-    assert_eq!(sorted, (0..1000).collect::<Vec<u32>>());
+}
+
+fn table(p: &Permutation, n: u64) -> Vec<u64> {
+    (0..n).map(|k| p.at(k)).collect()
+}
+
+/// The LHS permutation written out from `sweeps/SPEC.md` alone: the round keys from the
+/// ChaCha20 key `seed ‖ 1 ‖ 0 ‖ 0` at stream d, eight Feistel rounds on 2h-bit words with the
+/// SplitMix64 output function, cycle walking into 0..n.
+fn reference_permutation(seed: u64, d: u64, n: u64) -> Vec<u64> {
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    key[8..16].copy_from_slice(&1u64.to_le_bytes());
+    let mut rng = ChaCha20Rng::from_seed(key);
+    rng.set_stream(d);
+    let keys: Vec<u64> = (0..8).map(|_| rng.next_u64()).collect();
+    let mut h = 1;
+    while 4u128.pow(h) < n as u128 {
+        h += 1;
+    }
+    let f = |x: u64| {
+        let m = (1u64 << h) - 1;
+        let (mut l, mut r) = (x >> h, x & m);
+        for &k in &keys {
+            let mut z = r ^ k;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
+            z ^= z >> 31;
+            let next = l ^ (z & m);
+            l = r;
+            r = next;
+        }
+        (l << h) | r
+    };
+    (0..n)
+        .map(|k| {
+            let mut x = f(k);
+            while x >= n {
+                x = f(x);
+            }
+            x
+        })
+        .collect()
+}
+
+#[test]
+fn lhs_permutations_are_bijections_equal_to_the_documented_network() {
+    let mut sizes: Vec<u64> = (1..=70).collect();
+    for b in [7u32, 10, 13, 16] {
+        sizes.extend([(1u64 << b) - 1, 1 << b, (1 << b) + 1]);
+    }
+    sizes.extend([997, 1000, 100_000]);
+    for &n in &sizes {
+        for d in 0..3 {
+            let got = table(&Permutation::new(11, d, n), n);
+            let mut sorted = got.clone();
+            sorted.sort_unstable();
+            assert!(sorted.iter().copied().eq(0..n), "n = {n}, d = {d}: not a bijection");
+            if n <= 1000 || d == 0 {
+                assert_eq!(got, reference_permutation(11, d, n), "n = {n}, d = {d}");
+            }
+        }
+    }
+    // Different dimensions and seeds give different permutations.
+    let p = |seed, d| table(&Permutation::new(seed, d, 100), 100);
+    assert_ne!(p(5, 0), p(5, 1));
+    assert_ne!(p(5, 0), p(6, 0));
+    // The largest domains: 2h = 64 bits.
+    let big = Permutation::new(3, 0, u64::MAX);
+    let x = big.at(u64::MAX - 1);
+    assert!(x < u64::MAX && x != big.at(0));
+}
+
+/// Spearman's ρ of two equal-length rank sequences (each a permutation of 0..n).
+fn rank_correlation(a: &[u64], b: &[u64]) -> f64 {
+    let n = a.len() as f64;
+    let d2: f64 = a.iter().zip(b).map(|(&x, &y)| (x as f64 - y as f64).powi(2)).sum();
+    1.0 - 6.0 * d2 / (n * (n * n - 1.0))
+}
+
+#[test]
+fn lhs_permutations_look_random() {
+    // Under independence ρ has standard deviation 1/√(n − 1): 5σ bounds. A network with too
+    // few rounds, or keys shared between dimensions, fails them (measured at n = 1000: one
+    // round gives ρ = 0.87 between π(k) and π(k + 1), two give ρ = 0.18 between dimensions).
+    for n in [1000u64, 4096, 5000] {
+        let bound = 5.0 / ((n - 1) as f64).sqrt();
+        let identity: Vec<u64> = (0..n).collect();
+        let dims: Vec<Vec<u64>> = (0..4).map(|d| table(&Permutation::new(9, d, n), n)).collect();
+        for (d, p) in dims.iter().enumerate() {
+            let r = rank_correlation(&identity, p);
+            assert!(r.abs() < bound, "n = {n}: π_{d} against k: ρ = {r}");
+            // Successive cases land in unrelated strata.
+            let r = rank_correlation(&p[..p.len() - 1], &p[1..]);
+            assert!(r.abs() < bound, "n = {n}: π_{d}(k) against π_{d}(k + 1): ρ = {r}");
+            // Fixed points: Poisson(1) for a random permutation; P(≥ 8) ≈ 1e-5.
+            let fixed = p.iter().enumerate().filter(|(k, &x)| *k as u64 == x).count();
+            assert!(fixed < 8, "n = {n}: π_{d} has {fixed} fixed points");
+            for (e, q) in dims.iter().enumerate().skip(d + 1) {
+                let r = rank_correlation(p, q);
+                assert!(r.abs() < bound, "n = {n}: π_{d} against π_{e}: ρ = {r}");
+            }
+        }
+    }
 }
 
 /// An independent Sobol generator from the Joe–Kuo table lines (Bratley–Fox, Gray code,
@@ -323,8 +424,6 @@ fn truncated_normal_exact_mapping() {
 
 #[test]
 fn documented_stream_derivation() {
-    use rand_chacha::ChaCha20Rng;
-    use rand_core::{RngCore, SeedableRng};
     // Case stream: key = seed LE ‖ 0u64 ‖ 0 ‖ 0, stream k; u = (x >> 11 + ½)·2⁻⁵³.
     let seed = 0x0123_4567_89ab_cdefu64;
     let spec = unit_spec("monte-carlo", seed, 1000, 3);
@@ -341,16 +440,18 @@ fn documented_stream_derivation() {
     }
 }
 
-/// Regression pin of the stability contract: these numbers must never change.
+/// Regression pin of the stability contract (sampler version 2): these numbers change only
+/// with `SAMPLER_VERSION`.
 #[test]
 fn pinned_values() {
     let mc = plan(&unit_spec("monte-carlo", 1, 10, 2));
     let lhs = plan(&unit_spec("lhs", 1, 10, 2));
     assert_eq!(mc.values(0), [0.5744922686099401, 0.5209116631379509]);
     assert_eq!(mc.values(9), [0.8662797682756367, 0.2644678161200669]);
-    assert_eq!(permutation(1, 0, 10), [9, 8, 4, 1, 6, 2, 0, 5, 3, 7]);
-    // LHS case k: (π_d[k] + the Monte Carlo draw of case k)/n.
-    assert_eq!(lhs.values(0), [0.9574492268609941, 0.2520911663137951]);
-    assert_eq!(lhs.values(9), [0.7866279768275637, 0.6264467816120067]);
-    assert_eq!(lhs.values(0)[0], (9.0 + mc.values(0)[0]) / 10.0);
+    let pi = table(&Permutation::new(1, 0, 10), 10);
+    assert_eq!(pi, [9, 0, 6, 3, 4, 8, 2, 5, 1, 7]);
+    // LHS case k: (π_d(k) + the Monte Carlo draw of case k)/n.
+    assert_eq!(lhs.values(0), [0.9574492268609941, 0.752091166313795]);
+    assert_eq!(lhs.values(9), [0.7866279768275637, 0.3264467816120067]);
+    assert_eq!(lhs.values(0)[0], (pi[0] as f64 + mc.values(0)[0]) / 10.0);
 }
