@@ -590,7 +590,10 @@ fn check_existing(opts: &RunOptions, fresh: &Manifest) -> Result<Option<Manifest
             ("spec", m.spec.sha256 == fresh.spec.sha256),
             ("vehicle file", m.vehicle.sha256 == fresh.vehicle.sha256),
             ("engine version", m.engine_version == fresh.engine_version),
-            ("sampler version", m.sampler_version == fresh.sampler_version),
+            (
+                "sampler version",
+                m.sampler_version == fresh.sampler_version,
+            ),
             ("schema version", m.schema_version == fresh.schema_version),
         ];
         if let Some((differs, _)) = same.iter().find(|(_, ok)| !ok) {

@@ -138,7 +138,10 @@ fn lhs_permutations_are_bijections_equal_to_the_documented_network() {
             let got = table(&Permutation::new(11, d, n), n);
             let mut sorted = got.clone();
             sorted.sort_unstable();
-            assert!(sorted.iter().copied().eq(0..n), "n = {n}, d = {d}: not a bijection");
+            assert!(
+                sorted.iter().copied().eq(0..n),
+                "n = {n}, d = {d}: not a bijection"
+            );
             if n <= 1000 || d == 0 {
                 assert_eq!(got, reference_permutation(11, d, n), "n = {n}, d = {d}");
             }
@@ -157,7 +160,11 @@ fn lhs_permutations_are_bijections_equal_to_the_documented_network() {
 /// Spearman's ρ of two equal-length rank sequences (each a permutation of 0..n).
 fn rank_correlation(a: &[u64], b: &[u64]) -> f64 {
     let n = a.len() as f64;
-    let d2: f64 = a.iter().zip(b).map(|(&x, &y)| (x as f64 - y as f64).powi(2)).sum();
+    let d2: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
+        .sum();
     1.0 - 6.0 * d2 / (n * (n * n - 1.0))
 }
 
@@ -169,15 +176,24 @@ fn lhs_permutations_look_random() {
     for n in [1000u64, 4096, 5000] {
         let bound = 5.0 / ((n - 1) as f64).sqrt();
         let identity: Vec<u64> = (0..n).collect();
-        let dims: Vec<Vec<u64>> = (0..4).map(|d| table(&Permutation::new(9, d, n), n)).collect();
+        let dims: Vec<Vec<u64>> = (0..4)
+            .map(|d| table(&Permutation::new(9, d, n), n))
+            .collect();
         for (d, p) in dims.iter().enumerate() {
             let r = rank_correlation(&identity, p);
             assert!(r.abs() < bound, "n = {n}: π_{d} against k: ρ = {r}");
             // Successive cases land in unrelated strata.
             let r = rank_correlation(&p[..p.len() - 1], &p[1..]);
-            assert!(r.abs() < bound, "n = {n}: π_{d}(k) against π_{d}(k + 1): ρ = {r}");
+            assert!(
+                r.abs() < bound,
+                "n = {n}: π_{d}(k) against π_{d}(k + 1): ρ = {r}"
+            );
             // Fixed points: Poisson(1) for a random permutation; P(≥ 8) ≈ 1e-5.
-            let fixed = p.iter().enumerate().filter(|(k, &x)| *k as u64 == x).count();
+            let fixed = p
+                .iter()
+                .enumerate()
+                .filter(|(k, &x)| *k as u64 == x)
+                .count();
             assert!(fixed < 8, "n = {n}: π_{d} has {fixed} fixed points");
             for (e, q) in dims.iter().enumerate().skip(d + 1) {
                 let r = rank_correlation(p, q);
