@@ -84,6 +84,17 @@ const MAX_ROOT_ITERATIONS: usize = 100;
 /// Iteration cap for an extremum search.
 const MAX_EXTREMUM_ITERATIONS: usize = 60;
 
+/// The hidden-pair screen (see [`LocalModel`]): a candidate extremum is not searched when its
+/// local model keeps the objective above `SCREEN_CLEARANCE + SCREEN_ERROR_FACTOR · e` over
+/// both grid intervals around it, `e` the model's relative error at the samples next out
+/// (the objective is ln|L| or an angle in radians, so 0.05 is 0.43 dB or 2.9°), and only when
+/// `e ≤ SCREEN_MAX_ERROR`.
+const SCREEN_CLEARANCE: f64 = 0.05;
+const SCREEN_ERROR_FACTOR: f64 = 4.0;
+const SCREEN_MAX_ERROR: f64 = 0.05;
+/// Samples of the model across the two intervals (before a golden-section polish).
+const SCREEN_POINTS: usize = 64;
+
 /// Location tolerance of an extremum search in `ln ω`. What the searches need is the
 /// extremum's *value*, which is accurate to `½·f''·tol²`: about a resonance peak of damping ζ,
 /// `ln|L| ≈ −½·ln(1 + (x − x₀)²/ζ²)` has `f'' = 1/ζ²`, so at ζ = 5·10⁻⁴ (a tenth of the
@@ -284,10 +295,15 @@ impl Criterion {
         }
     }
 
+    /// What a crossing of this kind zeroes: `ln|L|`, or `sin arg(−L) = −Im L/|L|`. The sine
+    /// is zero on the whole real axis and smooth across it, so a bracket whose end points lie
+    /// either side of the *positive* real axis converges (to a root that
+    /// [`accepts`](Self::accepts) then rejects) as fast as a genuine one, where `arg(−L)`
+    /// itself would jump there by 2π and leave the search to bisect down to the jump.
     fn residual(self, p: &Point) -> f64 {
         match self {
             Criterion::Gain => p.log_mag(),
-            Criterion::Phase => p.angle_from_negative_axis(),
+            Criterion::Phase => -p.l.im / p.l.norm(),
         }
     }
 
@@ -373,6 +389,112 @@ pub fn loop_margins(
     summarise(crossovers, flex_peak, probe.evaluations)
 }
 
+/// A local model of the loop around a grid sample: a constant plus one pole,
+/// L(jω) ≈ (a₀ + a₁·s)/(1 + b₁·s) with s = jω/ω_k, through the sample and its two
+/// neighbours. Near a lightly damped resonance this is the loop's own form (the mode's pole
+/// and a slowly varying rest), so it interpolates the two intervals closely; its error at the
+/// next samples out measures how far it can be trusted. The hidden-pair search uses it to
+/// skip candidates that cannot reach a crossing: 71 of the 77 of the nominal Shuttle (rigid
+/// and full models), whose exact searches had moved the grid's extremum by at most 0.25° or
+/// 0.03 dB, while the model's extremum was within 0.002 (ln|L| or radians) of theirs.
+#[derive(Debug, Clone, Copy)]
+struct LocalModel {
+    wk: f64,
+    a0: c64,
+    a1: c64,
+    b1: c64,
+}
+
+impl LocalModel {
+    /// The model through three samples (`None` if they do not determine one).
+    fn through(p: [&Point; 3], wk: f64) -> Option<LocalModel> {
+        let one = c64::new(1.0, 0.0);
+        // Rows [1, s, −s·L | L] of a₀ + a₁·s − b₁·s·L = L; Gauss–Jordan, partial pivoting.
+        let mut m = [[c64::new(0.0, 0.0); 4]; 3];
+        for (row, q) in m.iter_mut().zip(p) {
+            let s = c64::new(0.0, q.w / wk);
+            *row = [one, s, -s * q.l, q.l];
+        }
+        for col in 0..3 {
+            let pivot = (col..3).max_by(|&a, &b| cabs1(m[a][col]).total_cmp(&cabs1(m[b][col])))?;
+            m.swap(col, pivot);
+            let d = m[col][col];
+            if !(cabs1(d) > 0.0 && cabs1(d).is_finite()) {
+                return None;
+            }
+            let pivot_row = m[col];
+            for (_, row) in m.iter_mut().enumerate().filter(|(r, _)| *r != col) {
+                let f = row[col] / d;
+                for (x, &v) in row.iter_mut().zip(&pivot_row).skip(col) {
+                    *x -= f * v;
+                }
+            }
+        }
+        let [a0, a1, b1] = [0, 1, 2].map(|r| m[r][3] / m[r][r]);
+        [a0, a1, b1]
+            .iter()
+            .all(|z| z.re.is_finite() && z.im.is_finite())
+            .then_some(LocalModel { wk, a0, a1, b1 })
+    }
+
+    fn at(&self, w: f64) -> c64 {
+        let s = c64::new(0.0, w / self.wk);
+        (self.a0 + self.a1 * s) / (c64::new(1.0, 0.0) + self.b1 * s)
+    }
+
+    /// The smallest `objective` of the model over `ln ω ∈ [xa, xb]`: sampled, at the model's
+    /// pole frequency (where a sharp peak could fall between samples), then polished by golden
+    /// section around the best point. On the jω axis the model traces one circle, so the
+    /// objective has one minimum there. NaN counts as −∞ (nothing is screened out).
+    fn lowest(&self, xa: f64, xb: f64, objective: &dyn Fn(&Point) -> f64) -> f64 {
+        let value = |x: f64| {
+            let w = x.exp();
+            let v = objective(&Point {
+                x,
+                w,
+                l: self.at(w),
+            });
+            if v.is_nan() {
+                f64::NEG_INFINITY
+            } else {
+                v
+            }
+        };
+        let step = (xb - xa) / SCREEN_POINTS as f64;
+        let mut best = (xa, value(xa));
+        let consider = |x: f64, best: &mut (f64, f64)| {
+            let v = value(x);
+            if v < best.1 {
+                *best = (x, v);
+            }
+        };
+        for i in 1..=SCREEN_POINTS {
+            consider(xa + step * i as f64, &mut best);
+        }
+        let pole_w = (-1.0 / self.b1).im * self.wk;
+        if pole_w > 0.0 && (pole_w.ln() - 0.5 * (xa + xb)).abs() < 0.5 * (xb - xa) {
+            consider(pole_w.ln(), &mut best);
+        }
+        let (mut a, mut b) = ((best.0 - step).max(xa), (best.0 + step).min(xb));
+        for _ in 0..40 {
+            let (u, v) = (b - GOLDEN_FRACTION * (b - a), a + GOLDEN_FRACTION * (b - a));
+            let (fu, fv) = (value(u), value(v));
+            best.1 = best.1.min(fu).min(fv);
+            if fu < fv {
+                b = v;
+            } else {
+                a = u;
+            }
+        }
+        best.1
+    }
+}
+
+/// |re| + |im|: a cheap magnitude for pivoting.
+fn cabs1(z: c64) -> f64 {
+    z.re.abs() + z.im.abs()
+}
+
 /// State of one pass over the scanned grid.
 struct Scan<'p, 'l, 's> {
     probe: &'p mut Probe<'l>,
@@ -391,7 +513,8 @@ impl Scan<'_, '_, '_> {
         self.exact_hits(Criterion::Gain, |k| f[k] == 0.0);
         for k in 1..samples.len() {
             if f[k - 1] * f[k] < 0.0 {
-                self.refine(Criterion::Gain, samples[k - 1], samples[k]);
+                let guess = grid_root_estimate(&f, samples, k);
+                self.refine(Criterion::Gain, samples[k - 1], samples[k], guess);
             }
         }
 
@@ -424,10 +547,15 @@ impl Scan<'_, '_, '_> {
         let samples = self.samples;
         let on_negative_axis = |p: &Point| p.l.im == 0.0 && p.l.re < 0.0;
         self.exact_hits(Criterion::Phase, |k| on_negative_axis(&samples[k]));
+        let residual: Vec<f64> = samples
+            .iter()
+            .map(|p| Criterion::Phase.residual(p))
+            .collect();
         for k in 1..samples.len() {
             let (a, b) = (&samples[k - 1], &samples[k]);
             if a.l.im * b.l.im < 0.0 && (a.l.re < 0.0 || b.l.re < 0.0) {
-                self.refine(Criterion::Phase, *a, *b);
+                let guess = grid_root_estimate(&residual, samples, k);
+                self.refine(Criterion::Phase, *a, *b, guess);
             }
         }
 
@@ -484,21 +612,48 @@ impl Scan<'_, '_, '_> {
         }
     }
 
-    fn refine(&mut self, criterion: Criterion, a: Point, b: Point) {
-        if let Some(root) = refine_root(self.probe, criterion, a, b, self.ln_w_tol) {
+    fn refine(&mut self, criterion: Criterion, a: Point, b: Point, guess: Option<f64>) {
+        if let Some(root) = refine_root(self.probe, criterion, a, b, guess, self.ln_w_tol) {
             self.crossovers.push(criterion.crossover(&root));
         }
     }
 
+    /// Whether the local model around sample k keeps `objective` clear of zero over both
+    /// intervals around k, by a margin that covers the model's error (see [`LocalModel`]).
+    fn screened_out(&self, k: usize, objective: &dyn Fn(&Point) -> f64) -> bool {
+        let s = self.samples;
+        let (left, mid, right) = (&s[k - 1], &s[k], &s[k + 1]);
+        let Some(model) = LocalModel::through([left, mid, right], mid.w) else {
+            return false;
+        };
+        let mut error = f64::NEG_INFINITY;
+        for q in [k.checked_sub(2), Some(k + 2)]
+            .into_iter()
+            .flatten()
+            .filter_map(|j| s.get(j))
+        {
+            error = error.max((model.at(q.w) - q.l).norm() / q.l.norm());
+        }
+        // No validation sample, or a NaN error: not screened.
+        if !(0.0..=SCREEN_MAX_ERROR).contains(&error) {
+            return false;
+        }
+        model.lowest(left.x, right.x, objective) > SCREEN_CLEARANCE + SCREEN_ERROR_FACTOR * error
+    }
+
     /// Searches the two grid intervals around sample `k` for a point where `objective`
     /// (positive at the grid) becomes non-positive, i.e. a crossing pair the grid missed, and
-    /// refines both crossings if found. Returns the converged extremum when there is none.
+    /// refines both crossings if found, unless the local model screens the candidate out.
+    /// Returns the converged extremum of a search that found no crossing.
     fn hidden_pair(
         &mut self,
         criterion: Criterion,
         k: usize,
         objective: &dyn Fn(&Point) -> f64,
     ) -> Option<Point> {
+        if self.screened_out(k, objective) {
+            return None;
+        }
         let (left, mid, right) = (self.samples[k - 1], self.samples[k], self.samples[k + 1]);
         let crossed =
             |p: &Point, value: f64| value <= 0.0 && (criterion == Criterion::Gain || p.l.re < 0.0);
@@ -517,23 +672,62 @@ impl Scan<'_, '_, '_> {
             // Exact tangency: a single (double) crossing.
             self.crossovers.push(criterion.crossover(&search.best));
         } else {
-            self.refine(criterion, left, search.best);
-            self.refine(criterion, search.best, right);
+            self.refine(criterion, left, search.best, None);
+            self.refine(criterion, search.best, right, None);
         }
         None
     }
 }
 
+/// A first estimate, in `ln ω`, of the root of the residual `f` (at `samples`) that changes
+/// sign between samples k − 1 and k: the inverse cubic through samples k − 2 … k + 1 (x as a
+/// polynomial in f, at f = 0), or the inverse quadratic or secant through the samples that
+/// exist, whichever uses the most samples over which f is strictly monotone. The residuals
+/// are close to polynomial in `ln ω` between break frequencies, so this starts Brent's search
+/// at an error of O(h⁴) instead of the secant's O(h²) (h the grid step), which saves it one
+/// or two evaluations of L per crossing. `None` if the estimate is not inside the bracket;
+/// the search then starts from the bracket alone.
+fn grid_root_estimate(f: &[f64], samples: &[Point], k: usize) -> Option<f64> {
+    let lo = k.saturating_sub(2);
+    let hi = (k + 1).min(samples.len() - 1);
+    let rising = f[k] > f[k - 1];
+    let monotone = |i: usize, j: usize| (i..j).all(|m| (f[m + 1] > f[m]) == rising);
+    // The widest window around the bracket over which f is strictly monotone.
+    let (mut i, mut j) = (k - 1, k);
+    if lo < i && monotone(lo, j) && f[lo].is_finite() {
+        i = lo;
+    }
+    if hi > j && monotone(i, hi) && f[hi].is_finite() {
+        j = hi;
+    }
+    // Neville's scheme for x(f) at f = 0.
+    let mut x: [f64; 4] = [0.0; 4];
+    let n = j - i + 1;
+    for m in 0..n {
+        x[m] = samples[i + m].x;
+    }
+    for step in 1..n {
+        for m in 0..n - step {
+            let (fl, fr) = (f[i + m], f[i + m + step]);
+            x[m] = (fr * x[m] - fl * x[m + 1]) / (fr - fl);
+        }
+    }
+    let (a, b) = (samples[k - 1].x, samples[k].x);
+    (x[0] > a && x[0] < b).then_some(x[0])
+}
+
 /// Brent's root finder (inverse quadratic interpolation and secant steps, safeguarded by
 /// bisection) on `criterion.residual` in `ln ω`, for a bracket whose residuals have opposite
-/// signs. Converges to `ln_w_tol` in `ln ω`, i.e. relative in frequency. Returns `None` if
-/// the bracket does not hold a genuine root of this kind (see [`Criterion::accepts`]) or `L`
-/// cannot be evaluated inside it.
+/// signs, started from `guess` (in `ln ω`, inside the bracket) when one is given. Converges
+/// to `ln_w_tol` in `ln ω`, i.e. relative in frequency. Returns `None` if the bracket does
+/// not hold a genuine root of this kind (see [`Criterion::accepts`]) or `L` cannot be
+/// evaluated inside it.
 fn refine_root(
     probe: &mut Probe<'_>,
     criterion: Criterion,
     lo: Point,
     hi: Point,
+    guess: Option<f64>,
     ln_w_tol: f64,
 ) -> Option<Point> {
     let (mut a, mut fa) = (lo, criterion.residual(&lo));
@@ -549,6 +743,20 @@ fn refine_root(
     }
     // Invariant: the root lies between b (best estimate) and c; a is the previous b.
     let (mut c, mut fc) = (a, fa);
+    // A guess replaces the bracket end of its own sign, which becomes the previous iterate:
+    // the first step then interpolates through three points.
+    if let Some(p) = guess.and_then(|x| probe.at_ln(x)) {
+        let fp = criterion.residual(&p);
+        if fp == 0.0 {
+            return criterion.accepts(&p).then_some(p);
+        }
+        if (fp > 0.0) == (fb > 0.0) {
+            (a, fa) = (b, fb);
+        } else {
+            (c, fc) = (b, fb);
+        }
+        (b, fb) = (p, fp);
+    }
     let mut d = b.x - a.x;
     let mut e = d;
     for _ in 0..MAX_ROOT_ITERATIONS {
@@ -1404,6 +1612,69 @@ mod tests {
     }
 
     #[test]
+    fn local_model_screen_keeps_every_hidden_pair_and_skips_clear_peaks() {
+        let blind = MarginOptions {
+            extremum_window_db: 0.0,
+            ..Default::default()
+        };
+        let extra = |l: &dyn Fn(f64) -> c64, grid: &[f64]| {
+            let m = loop_margins(&mut |w| l(w), grid, &MarginOptions::default());
+            let m_blind = loop_margins(&mut |w| l(w), grid, &blind);
+            (m.clone(), m.evaluations - m_blind.evaluations)
+        };
+        for zeta in [0.002, 0.005, 0.02, 0.05] {
+            let unit = flexible_loop(1.0, zeta, WF);
+            let (w_peak, p1) = dense_peak(&unit, 0.9 * WF, 1.1 * WF);
+            for peak in [0.5, 0.8, 0.97, 1.002, 1.02, 1.2] {
+                let l = flexible_loop(peak / p1, zeta, WF);
+                // On the analysis grid, which clusters points at the mode: a peak 6.0 or
+                // 1.9 dB below 0 dB is clear of the screen's 0.43 dB (plus the model's error)
+                // and costs nothing beyond the grid; one 0.26 dB below is still searched.
+                let grid = analysis_grid(0.01, 100.0, 60, &flex_poles(zeta, WF));
+                let hidden = dense_crossings(&l, 0.9 * WF, 1.1 * WF, 400_000)
+                    .into_iter()
+                    .filter(|(kind, _)| *kind == CrossoverKind::Gain)
+                    .count();
+                assert_eq!(
+                    hidden,
+                    if peak > 1.0 { 2 } else { 0 },
+                    "ζ {zeta}, peak {peak}"
+                );
+                let (m, cost) = extra(&l, &grid);
+                let resonant = |m: &LoopMargins| {
+                    of_kind(m, CrossoverKind::Gain)
+                        .iter()
+                        .filter(|c| c.freq_rad_s > 0.9 * WF)
+                        .count()
+                };
+                assert_eq!(
+                    resonant(&m),
+                    hidden,
+                    "ζ {zeta}, peak {peak}: {:?}",
+                    m.crossovers
+                );
+                if peak <= 0.8 {
+                    assert_eq!(cost, 0, "ζ {zeta}, peak {peak}: searched");
+                } else if peak < 1.0 {
+                    assert!(cost > 0, "ζ {zeta}, peak {peak}: screened out");
+                }
+                // A coarse grid with two points either side of the peak, both below 0 dB
+                // whenever the peak is above: every pair the dense reference finds is found.
+                let u = 1.05 * (peak * peak - 1.0).max(0.0).sqrt() + 0.05;
+                for (below, above) in [(u, 1.3 * u), (1.7 * u, u)] {
+                    let mut grid = logspace(0.01, 100.0, 81);
+                    grid.push(w_peak * (1.0 - below * zeta));
+                    grid.push(w_peak * (1.0 + above * zeta));
+                    grid.sort_by(f64::total_cmp);
+                    let what = format!("ζ {zeta}, peak {peak}, offsets −{below:.3}ζ/+{above:.3}ζ");
+                    let (m, _) = extra(&l, &grid);
+                    assert_eq!(resonant(&m), hidden, "{what}: {:?}", m.crossovers);
+                }
+            }
+        }
+    }
+
+    #[test]
     fn flex_margin_is_the_band_peak() {
         // Peak at −6.02 dB: the flex margin is +6.02 dB.
         let k = gain_for_peak(0.5);
@@ -1498,6 +1769,21 @@ mod tests {
             3f64.sqrt(),
             1e-9,
         );
+    }
+
+    #[test]
+    fn positive_axis_bracket_is_rejected_quickly() {
+        // A locus turning from 100° to −30° between two grid points: Im L changes sign with
+        // Re L < 0 at one end, but it crosses the real axis on the positive side. The sine
+        // residual converges there like at a genuine root (and the root is rejected); arg(−L)
+        // would jump by 2π there and cost a bisection to the jump (28 evaluations here).
+        let l = |w: f64| {
+            let turn = (100.0 - 130.0 * (w.ln() / 0.1)).to_radians();
+            c64::from_polar(0.5, turn)
+        };
+        let m = loop_margins(&mut |w| l(w), &[1.0, 0.1f64.exp()], &Default::default());
+        assert!(m.crossovers.is_empty(), "{:?}", m.crossovers);
+        assert!(m.evaluations <= 2 + 8, "{} evaluations", m.evaluations);
     }
 
     #[test]
