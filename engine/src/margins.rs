@@ -396,7 +396,8 @@ pub fn loop_margins(
 /// next samples out measures how far it can be trusted. The hidden-pair search uses it to
 /// skip candidates that cannot reach a crossing: 71 of the 77 of the nominal Shuttle (rigid
 /// and full models), whose exact searches had moved the grid's extremum by at most 0.25° or
-/// 0.03 dB, while the model's extremum was within 0.002 (ln|L| or radians) of theirs.
+/// 0.03 dB, while the model's extremum was within 0.002 (ln|L| or radians) of theirs. The
+/// flex-band peak uses it, with the same margin, to skip maxima that cannot be the peak.
 #[derive(Debug, Clone, Copy)]
 struct LocalModel {
     wk: f64,
@@ -488,6 +489,27 @@ impl LocalModel {
         }
         best.1
     }
+}
+
+/// A lower bound, by the local model around interior sample k (see [`LocalModel`]), on
+/// `objective` over the two grid intervals around k: the model's smallest value less
+/// `SCREEN_ERROR_FACTOR` times its relative error at the samples next out. `None` where the
+/// model cannot be built or validated, or its error exceeds `SCREEN_MAX_ERROR`.
+fn lowest_by_model(samples: &[Point], k: usize, objective: &dyn Fn(&Point) -> f64) -> Option<f64> {
+    let (left, mid, right) = (&samples[k - 1], &samples[k], &samples[k + 1]);
+    let model = LocalModel::through([left, mid, right], mid.w)?;
+    let mut error = f64::NEG_INFINITY;
+    for q in [k.checked_sub(2), Some(k + 2)]
+        .into_iter()
+        .flatten()
+        .filter_map(|j| samples.get(j))
+    {
+        error = error.max((model.at(q.w) - q.l).norm() / q.l.norm());
+    }
+    // No validation sample, or a NaN error: no bound.
+    (0.0..=SCREEN_MAX_ERROR)
+        .contains(&error)
+        .then(|| model.lowest(left.x, right.x, objective) - SCREEN_ERROR_FACTOR * error)
 }
 
 /// |re| + |im|: a cheap magnitude for pivoting.
@@ -621,24 +643,7 @@ impl Scan<'_, '_, '_> {
     /// Whether the local model around sample k keeps `objective` clear of zero over both
     /// intervals around k, by a margin that covers the model's error (see [`LocalModel`]).
     fn screened_out(&self, k: usize, objective: &dyn Fn(&Point) -> f64) -> bool {
-        let s = self.samples;
-        let (left, mid, right) = (&s[k - 1], &s[k], &s[k + 1]);
-        let Some(model) = LocalModel::through([left, mid, right], mid.w) else {
-            return false;
-        };
-        let mut error = f64::NEG_INFINITY;
-        for q in [k.checked_sub(2), Some(k + 2)]
-            .into_iter()
-            .flatten()
-            .filter_map(|j| s.get(j))
-        {
-            error = error.max((model.at(q.w) - q.l).norm() / q.l.norm());
-        }
-        // No validation sample, or a NaN error: not screened.
-        if !(0.0..=SCREEN_MAX_ERROR).contains(&error) {
-            return false;
-        }
-        model.lowest(left.x, right.x, objective) > SCREEN_CLEARANCE + SCREEN_ERROR_FACTOR * error
+        lowest_by_model(self.samples, k, objective).is_some_and(|lowest| lowest > SCREEN_CLEARANCE)
     }
 
     /// Searches the two grid intervals around sample `k` for a point where `objective`
@@ -1059,8 +1064,20 @@ fn flex_band_peak(
             } else {
                 None
             };
+        // A maximum whose local model bounds it below the best peak so far (by the screen's
+        // clearance, as for hidden pairs) cannot be the band's peak: not refined.
+        let bounded_below = || {
+            interior
+                && list[j - 1].grid_index.is_some()
+                && list[j + 1].grid_index.is_some()
+                && list[j].grid_index.is_some_and(|k| {
+                    lowest_by_model(samples, k, &objective)
+                        .is_some_and(|lowest| -lowest + SCREEN_CLEARANCE < peak.log_mag())
+                })
+        };
         let refined = match reused {
             Some(p) => Some(p),
+            None if bounded_below() => None,
             None => {
                 let (left, right) = (j.saturating_sub(1), (j + 1).min(n - 1));
                 let start = interior.then(|| (list[j].point, -f[j]));
@@ -1724,6 +1741,59 @@ mod tests {
             1e-12,
         );
         assert_eq!(m.flex_peak_freq_rad_s, Some(3.0));
+    }
+
+    #[test]
+    fn flex_peaks_bounded_below_the_best_are_not_refined() {
+        // Two modes in the band. The lower one's peak is the band's; the other, 9 dB lower
+        // (far beyond the model's 0.43 dB clearance), is not refined, so the search costs what
+        // refining the single largest maximum costs. With the second peak 0.1 dB lower it is
+        // refined too.
+        let w2 = 14.3;
+        let two_modes = |k: f64, beta: f64| {
+            move |w: f64| {
+                let s = jw(w);
+                let mode =
+                    |wf: f64| c64::new(wf * wf, 0.0) / (s * s + 2.0 * ZETA * wf * s + wf * wf);
+                (mode(WF) + mode(w2) * beta) * k / (s * (s + 1.0))
+            }
+        };
+        let grid = analysis_grid(
+            0.01,
+            100.0,
+            20,
+            &[flex_poles(ZETA, WF), flex_poles(ZETA, w2)].concat(),
+        );
+        let opts = MarginOptions {
+            flex_band_rad_s: Some((5.0, 20.0)),
+            ..Default::default()
+        };
+        let single = MarginOptions {
+            flex_refine_count: 1,
+            ..opts.clone()
+        };
+        let unit = two_modes(1.0, 1.0);
+        let (_, p1) = dense_peak(&unit, 0.95 * WF, 1.05 * WF);
+        let (_, p2) = dense_peak(&unit, 0.95 * w2, 1.05 * w2);
+        for (below_db, refined_too) in [(9.0, false), (0.1, true)] {
+            // Peak 1 at −6 dB, peak 2 `below_db` lower (the modes barely overlap).
+            let k = 0.5 / p1;
+            let beta = p1 / p2 * 10f64.powf(-below_db / 20.0);
+            let l = two_modes(k, beta);
+            let (_, peak) = dense_peak(&l, 5.0, 20.0);
+            let (_, second) = dense_peak(&l, 0.95 * w2, 1.05 * w2);
+            assert!((20.0 * (peak / second).log10() - below_db).abs() < 0.05);
+            let m = loop_margins(&mut |w| l(w), &grid, &opts);
+            assert_abs("flex gm", m.flex_gm_db.unwrap(), -20.0 * peak.log10(), 2e-7);
+            let m1 = loop_margins(&mut |w| l(w), &grid, &single);
+            assert_eq!(
+                m.evaluations > m1.evaluations,
+                refined_too,
+                "{below_db} dB: {} evaluations, {} refining one maximum",
+                m.evaluations,
+                m1.evaluations
+            );
+        }
     }
 
     #[test]
