@@ -49,9 +49,9 @@
 //! 3. Each bracket `[ω_k, ω_{k+1}]` where `ln|L|` changes sign (gain) or `Im L` changes sign
 //!    with `Re L < 0` at one of its ends (phase) is refined with Brent's method (inverse
 //!    quadratic interpolation / secant, safeguarded by bisection) in `ln ω`, to `rel_tol`
-//!    relative in frequency. Phase roots are sought on `arg(−L)`, the angle of the locus from
-//!    the negative real axis, which is continuous through the negative real axis and jumps by
-//!    `2π` across the positive one; a root is accepted only if the residual there is small and
+//!    relative in frequency, started from the inverse cubic through the grid samples around
+//!    the bracket. Phase roots are sought on `sin arg(−L) = −Im L/|L|`, which is smooth across
+//!    the whole real axis; a root is accepted only if the residual there is small and
 //!    `Re L < 0`, which rejects positive-axis crossings and sign flips through an axis pole.
 //! 4. **Close pairs that the grid misses.** Two crossings between the same two grid points do
 //!    not change the sign at the grid, e.g. a lightly damped resonance whose peak barely
@@ -62,18 +62,25 @@
 //!    grid intervals. The search stops as soon as one evaluation crosses; the two
 //!    sub-brackets on either side are then refined as in step 3. Only extrema within
 //!    [`MarginOptions::extremum_window_db`] / [`MarginOptions::extremum_window_deg`] of
-//!    crossing are searched, to bound the cost on loops with many structural modes.
+//!    crossing are searched, to bound the cost on loops with many structural modes, and of
+//!    those only the ones a local model does not clear: a constant plus one pole through the
+//!    extremum's sample and its neighbours, checked against the samples next out, whose own
+//!    extremum stays 0.05 (neper or radian) plus four times that error from crossing is not
+//!    searched (see `LocalModel`).
 //!    This cannot find a peak the grid does not come near at all; use [`analysis_grid`] to
 //!    cluster points around lightly damped poles and zeros so that it always does.
 //! 5. Flex band peak: the largest `|L|` over the grid points inside the band and at both band
 //!    edges, with the largest few local maxima refined by the same golden/parabolic search
-//!    (reusing the searches of step 4 where they coincide).
+//!    (reusing the searches of step 4 where they coincide, and skipping a maximum whose local
+//!    model bounds it below the best peak found).
 //!
-//! Cost, on top of one evaluation per valid grid point: typically 3–8 evaluations per refined
-//! crossing (Brent converges superlinearly from a grid bracket), 6–8 per searched extremum,
-//! two for the flex band edges, and up to ~30 for a bracket that straddles an axis pole and is
-//! rejected (bisection onto the discontinuity). For example, a 403-point grid of a loop with
-//! twelve lightly damped structural dipoles and 17 crossings takes 136 extra evaluations.
+//! Cost, on top of one evaluation per valid grid point: typically 3–5 evaluations per refined
+//! crossing (Brent converges superlinearly from the interpolated start, and one evaluation
+//! closes the bracket to `rel_tol`), 6–8 per searched extremum, two for the flex band edges,
+//! and up to ~30 for a bracket that straddles an axis pole and is rejected (bisection onto
+//! the discontinuity). For example, a 403-point grid of a loop with twelve lightly damped
+//! structural dipoles and 17 crossings takes 97 extra evaluations (136 before the starts
+//! from the grid, the sine residual and the local-model screen).
 
 use faer::c64;
 
