@@ -66,8 +66,9 @@ pub fn unit(x: u64) -> f64 {
 /// 2: LHS by the Feistel [`Permutation`].
 pub const SAMPLER_VERSION: u32 = 2;
 
-/// Rounds of the LHS Feistel network (four already make a pseudo-random permutation of a
-/// balanced network; eight leave no visible structure at any domain size).
+/// Rounds of the LHS Feistel network (Luby and Rackoff: four rounds of a pseudo-random round
+/// function make a strong pseudo-random permutation; eight leave a margin for the simple
+/// round function used here).
 const LHS_ROUNDS: usize = 8;
 
 /// The LHS permutation π of the n strata of one parameter: a balanced Feistel network on
@@ -75,8 +76,8 @@ const LHS_ROUNDS: usize = 8;
 /// (π(k) is the first value of F(k), F(F(k)), … below n; since F is a bijection of the
 /// 2h-bit words, π is one of 0..n). Each round maps (L, R) to (R, L ⊕ (mix(R ⊕ key_r) mod 2ʰ))
 /// with x = L·2ʰ + R, `mix` the SplitMix64 finaliser and key_0 … key_7 the first eight `u64`
-/// draws of [`lhs_stream`]. Holds eleven words instead of n, and costs fewer than four
-/// network evaluations per case on average (4ʰ < 4n).
+/// draws of [`lhs_stream`]. Holds ten words (n, h and the keys) instead of n, and costs fewer
+/// than four network evaluations per case on average (4ʰ < 4n).
 #[derive(Debug, Clone)]
 pub struct Permutation {
     n: u64,
