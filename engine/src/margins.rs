@@ -1151,7 +1151,10 @@ fn summarise(
 /// frequency `ωn = |p|`, points are put at `ωn` and at `ωn·(1 ± u·ζ)` for
 /// `u ∈ {0.25, 0.5, 1, 2, 4, 8}`, so that a ζ = 0.005 resonance peak and both of its
 /// `|L| = 1` crossings are bracketed even when the peak exceeds 0 dB by a fraction of a
-/// percent. Points outside `[w_min, w_max]` are dropped. Returns an empty grid if
+/// percent. Where a cluster's widest gap is no wider than the log grid's step, the log grid's
+/// own points strictly inside the cluster's span `ωn·(1 ± 8ζ)` add nothing and are left out
+/// (the range ends are always kept): no gap anywhere is then wider than the log grid's step or
+/// a cluster's own. Points outside `[w_min, w_max]` are dropped. Returns an empty grid if
 /// `0 < w_min ≤ w_max < ∞` does not hold.
 pub fn analysis_grid(w_min: f64, w_max: f64, per_decade: usize, resonances: &[c64]) -> Vec<f64> {
     if !(w_min.is_finite() && w_max.is_finite() && w_min > 0.0 && w_max >= w_min) {
@@ -1169,6 +1172,11 @@ pub fn analysis_grid(w_min: f64, w_max: f64, per_decade: usize, resonances: &[c6
         })
         .collect();
 
+    // The log grid's step in ln ω, and the spans of the clusters that are finer than it.
+    let step = (ln_max - ln_min) / intervals as f64;
+    let mut fine_spans: Vec<(f64, f64)> = Vec::new();
+    let (outer, inner) = (CLUSTER_OFFSETS[5], CLUSTER_OFFSETS[4]);
+    let mut clusters: Vec<f64> = Vec::new();
     for p in resonances {
         let wn = p.norm();
         if !(wn.is_finite() && wn > 0.0) {
@@ -1179,12 +1187,25 @@ pub fn analysis_grid(w_min: f64, w_max: f64, per_decade: usize, resonances: &[c6
             continue;
         }
         let spacing = zeta.abs().max(MIN_CLUSTER_DAMPING);
-        grid.push(wn);
+        clusters.push(wn);
         for u in CLUSTER_OFFSETS {
-            grid.push(wn * (1.0 - u * spacing));
-            grid.push(wn * (1.0 + u * spacing));
+            clusters.push(wn * (1.0 - u * spacing));
+            clusters.push(wn * (1.0 + u * spacing));
+        }
+        // The widest gap of the cluster: between its two outermost points below ωn.
+        if ((1.0 - inner * spacing) / (1.0 - outer * spacing)).ln() <= step {
+            fine_spans.push((wn * (1.0 - outer * spacing), wn * (1.0 + outer * spacing)));
         }
     }
+    let last = grid.len() - 1;
+    let mut index = 0;
+    grid.retain(|&w| {
+        let keep =
+            index == 0 || index == last || !fine_spans.iter().any(|&(lo, hi)| w > lo && w < hi);
+        index += 1;
+        keep
+    });
+    grid.extend(clusters);
 
     grid.retain(|w| *w >= w_min && *w <= w_max);
     grid.sort_by(f64::total_cmp);
@@ -2066,14 +2087,28 @@ mod tests {
         assert!(grid.windows(2).all(|p| p[0] < p[1]));
         let wn = poles[0].norm();
         assert!(grid.contains(&wn));
-        // 81 log points + ωn + 12 offsets (conjugate deduplicated).
-        assert_eq!(grid.len(), 81 + 13);
+        // 81 log points + ωn + 12 offsets (conjugate deduplicated), less the log point
+        // 10^0.95 = 8.913 inside the span ωn·(1 ± 8ζ) = [8.81, 9.55]: the cluster's widest gap
+        // (4ζ = 2 %) is finer than the log step (12 %).
+        assert_eq!(grid.len(), 81 + 13 - 1);
+        assert!(!grid.iter().any(|g| rel(*g, 10f64.powf(0.95)) < 1e-12));
         for u in CLUSTER_OFFSETS {
             for sign in [-1.0, 1.0] {
                 let w = wn * (1.0 + sign * u * ZETA);
                 assert!(grid.iter().any(|g| rel(*g, w) < 1e-12), "{w}");
             }
         }
+        // No gap is wider than the log step.
+        let step = 10f64.ln() / 20.0;
+        assert!(grid
+            .windows(2)
+            .all(|p| (p[1] / p[0]).ln() <= step * (1.0 + 1e-12)));
+        // A cluster coarser than the log grid (ζ = 0.05: widest gap ln(0.8/0.6) = 0.29)
+        // keeps the log points inside it.
+        assert_eq!(
+            analysis_grid(0.01, 100.0, 20, &flex_poles(0.05, WF)).len(),
+            81 + 13
+        );
         // Well damped poles and points outside the range add nothing.
         let plain = analysis_grid(
             0.01,
