@@ -17,6 +17,7 @@ use crate::control::{
 };
 use crate::fastresp::{BlockResponse, ResponseScratch};
 use crate::limitcycle::RcsDescribing;
+use crate::linalg::cabs1;
 use crate::margins::{analysis_grid, loop_margins, LoopMargins, MarginOptions};
 use crate::modes::wn_zeta;
 use crate::plant::{build_plant, DelayModel, Plant, PlantError, PlantOptions};
@@ -535,11 +536,6 @@ fn schur_loop_k<const K: usize>(l: &LoopMatrix, i: usize, s: &[usize]) -> c64 {
         acc -= l[i][s[a]] * x[a];
     }
     acc
-}
-
-/// `|Re z| + |Im z|`, the pivot size of LAPACK's complex LU.
-fn cabs1(z: c64) -> f64 {
-    z.re.abs() + z.im.abs()
 }
 
 /// The row of the largest `|Re| + |Im|` in column `col` from row `col` down (partial

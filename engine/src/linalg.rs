@@ -1,9 +1,15 @@
 //! Small dense helpers shared by the model builders (3-vectors, 3×3 matrices, pseudo-inverse)
 //! and the eigenvalue solver of the analyses.
 
-use faer::Mat;
+use faer::{c64, Mat};
 
 pub mod hqr;
+
+/// `|Re z| + |Im z|`, the pivot size of LAPACK's complex LU: as good a pivot choice as the
+/// modulus, without a hypot.
+pub(crate) fn cabs1(z: c64) -> f64 {
+    z.re.abs() + z.im.abs()
+}
 
 pub type V3 = [f64; 3];
 pub type M3 = [[f64; 3]; 3];

@@ -84,6 +84,8 @@
 
 use faer::c64;
 
+use crate::linalg::cabs1;
+
 /// Iteration cap for a bracketed root refinement. Brent's method never needs more than
 /// about `log2(bracket / tol)²` steps; this only guards against pathological data.
 const MAX_ROOT_ITERATIONS: usize = 100;
@@ -519,11 +521,6 @@ fn lowest_by_model(samples: &[Point], k: usize, objective: &dyn Fn(&Point) -> f6
         .then(|| model.lowest(left.x, right.x, objective) - SCREEN_ERROR_FACTOR * error)
 }
 
-/// |re| + |im|: a cheap magnitude for pivoting.
-fn cabs1(z: c64) -> f64 {
-    z.re.abs() + z.im.abs()
-}
-
 /// State of one pass over the scanned grid.
 struct Scan<'p, 'l, 's> {
     probe: &'p mut Probe<'l>,
@@ -542,7 +539,7 @@ impl Scan<'_, '_, '_> {
         self.exact_hits(Criterion::Gain, |k| f[k] == 0.0);
         for k in 1..samples.len() {
             if f[k - 1] * f[k] < 0.0 {
-                let guess = grid_root_estimate(&f, samples, k);
+                let guess = grid_root_estimate(|m| f[m], samples, k);
                 self.refine(Criterion::Gain, samples[k - 1], samples[k], guess);
             }
         }
@@ -576,14 +573,11 @@ impl Scan<'_, '_, '_> {
         let samples = self.samples;
         let on_negative_axis = |p: &Point| p.l.im == 0.0 && p.l.re < 0.0;
         self.exact_hits(Criterion::Phase, |k| on_negative_axis(&samples[k]));
-        let residual: Vec<f64> = samples
-            .iter()
-            .map(|p| Criterion::Phase.residual(p))
-            .collect();
         for k in 1..samples.len() {
             let (a, b) = (&samples[k - 1], &samples[k]);
             if a.l.im * b.l.im < 0.0 && (a.l.re < 0.0 || b.l.re < 0.0) {
-                let guess = grid_root_estimate(&residual, samples, k);
+                let residual = |m: usize| Criterion::Phase.residual(&samples[m]);
+                let guess = grid_root_estimate(residual, samples, k);
                 self.refine(Criterion::Phase, *a, *b, guess);
             }
         }
@@ -691,25 +685,31 @@ impl Scan<'_, '_, '_> {
     }
 }
 
-/// A first estimate, in `ln ω`, of the root of the residual `f` (at `samples`) that changes
-/// sign between samples k − 1 and k: the inverse cubic through samples k − 2 … k + 1 (x as a
+/// A first estimate, in `ln ω`, of the root of the residual (`residual(m)` at sample m) that
+/// changes sign between samples k − 1 and k: the inverse cubic through samples k − 2 … k + 1 (x as a
 /// polynomial in f, at f = 0), or the inverse quadratic or secant through the samples that
 /// exist, whichever uses the most samples over which f is strictly monotone. The residuals
 /// are close to polynomial in `ln ω` between break frequencies, so this starts Brent's search
 /// at an error of O(h⁴) instead of the secant's O(h²) (h the grid step), which saves it one
 /// or two evaluations of L per crossing. `None` if the estimate is not inside the bracket;
 /// the search then starts from the bracket alone.
-fn grid_root_estimate(f: &[f64], samples: &[Point], k: usize) -> Option<f64> {
+fn grid_root_estimate(residual: impl Fn(usize) -> f64, samples: &[Point], k: usize) -> Option<f64> {
     let lo = k.saturating_sub(2);
     let hi = (k + 1).min(samples.len() - 1);
-    let rising = f[k] > f[k - 1];
-    let monotone = |i: usize, j: usize| (i..j).all(|m| (f[m + 1] > f[m]) == rising);
+    // The residuals of samples lo..=hi: f(m) is sample m's.
+    let mut at = [0.0; 4];
+    for (v, m) in at.iter_mut().zip(lo..=hi) {
+        *v = residual(m);
+    }
+    let f = |m: usize| at[m - lo];
+    let rising = f(k) > f(k - 1);
+    let monotone = |i: usize, j: usize| (i..j).all(|m| (f(m + 1) > f(m)) == rising);
     // The widest window around the bracket over which f is strictly monotone.
     let (mut i, mut j) = (k - 1, k);
-    if lo < i && monotone(lo, j) && f[lo].is_finite() {
+    if lo < i && monotone(lo, j) && f(lo).is_finite() {
         i = lo;
     }
-    if hi > j && monotone(i, hi) && f[hi].is_finite() {
+    if hi > j && monotone(i, hi) && f(hi).is_finite() {
         j = hi;
     }
     // Neville's scheme for x(f) at f = 0.
@@ -720,7 +720,7 @@ fn grid_root_estimate(f: &[f64], samples: &[Point], k: usize) -> Option<f64> {
     }
     for step in 1..n {
         for m in 0..n - step {
-            let (fl, fr) = (f[i + m], f[i + m + step]);
+            let (fl, fr) = (f(i + m), f(i + m + step));
             x[m] = (fr * x[m] - fl * x[m + 1]) / (fr - fl);
         }
     }
