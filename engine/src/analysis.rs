@@ -18,7 +18,9 @@ use crate::control::{
 use crate::fastresp::{BlockResponse, ResponseScratch};
 use crate::limitcycle::RcsDescribing;
 use crate::linalg::cabs1;
-use crate::margins::{analysis_grid, loop_margins, LoopMargins, MarginOptions};
+use crate::margins::{
+    analysis_grid, loop_margins, loop_margins_on_grid, GridResponse, LoopMargins, MarginOptions,
+};
 use crate::modes::wn_zeta;
 use crate::plant::{build_plant, DelayModel, Plant, PlantError, PlantOptions};
 use crate::ss::StateSpace;
@@ -251,6 +253,10 @@ pub struct CaseModel {
     /// substitution over the systems' strongly connected blocks (see `fastresp`).
     plant_resp: BlockResponse,
     ctrl_resp: BlockResponse,
+    /// Where no delay separates plant and controller: the series connection plant →
+    /// controller as one system (7 demands in, 7 demands out), L = −(its response). One block
+    /// solve instead of two responses and their product.
+    series_resp: Option<BlockResponse>,
     /// Working memory reused across frequencies (one case is analysed on one thread).
     scratch: RefCell<Scratch>,
 }
@@ -302,6 +308,8 @@ impl CaseModel {
             c.d.as_ref(),
             &c.output_delay_s,
         );
+        let delay_free = delays.iter().chain(&c.output_delay_s).all(|&t| t == 0.0);
+        let series_resp = delay_free.then(|| series_response(p.a.as_ref(), &bm, &cm, &dm, c));
         let scratch = RefCell::new((
             plant_resp.scratch(),
             ctrl_resp.scratch(),
@@ -315,6 +323,7 @@ impl CaseModel {
             controller,
             plant_resp,
             ctrl_resp,
+            series_resp,
             scratch,
         })
     }
@@ -334,6 +343,19 @@ impl CaseModel {
 
     /// [`loop_transfer`](Self::loop_transfer) without allocating.
     pub fn loop_matrix(&self, w: f64) -> LoopMatrix {
+        match &self.series_resp {
+            Some(series) => {
+                let mut guard = self.scratch.borrow_mut();
+                let (sp, _, _, _, kp) = &mut *guard;
+                series.eval_into(w, kp, sp);
+                negated(kp)
+            }
+            None => self.loop_matrix_product(w),
+        }
+    }
+
+    /// L(jω) as −K(jω)·(P_m(jω)·M), from the two responses.
+    fn loop_matrix_product(&self, w: f64) -> LoopMatrix {
         let mut guard = self.scratch.borrow_mut();
         let (sp, sk, pm, k, kp) = &mut *guard;
         self.plant_resp.eval_into(w, pm, sp);
@@ -347,14 +369,67 @@ impl CaseModel {
             c64::new(1.0, 0.0),
             faer::get_global_parallelism(),
         );
-        let mut l = [[c64::new(0.0, 0.0); 7]; 7];
-        for (i, row) in l.iter_mut().enumerate() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v = -kp[(i, j)];
-            }
-        }
-        l
+        negated(kp)
     }
+}
+
+/// −G of a 7×7 response.
+fn negated(g: &Mat<c64>) -> LoopMatrix {
+    let mut l = [[c64::new(0.0, 0.0); 7]; 7];
+    for (i, row) in l.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = -g[(i, j)];
+        }
+    }
+    l
+}
+
+/// The series connection of the plant's measured outputs (`cm`, `dm`; inputs `bm` already
+/// mixed to the 7 demands) into the controller `k`, states [plant; controller]:
+/// A = [[A_p, 0], [B_k·C_m, A_k]], B = [B_m; B_k·D_m], C = [D_k·C_m, C_k], D = D_k·D_m. Its
+/// A is block lower triangular, which the block solver finds again: the plant's blocks, then
+/// the controller's.
+fn series_response(
+    a: faer::MatRef<'_, f64>,
+    bm: &Mat<f64>,
+    cm: &Mat<f64>,
+    dm: &Mat<f64>,
+    k: &StateSpace,
+) -> BlockResponse {
+    let (np, nk) = (a.nrows(), k.nx());
+    let n = np + nk;
+    let bk_cm = &k.b * cm;
+    let bk_dm = &k.b * dm;
+    let dk_cm = &k.d * cm;
+    let a_s = Mat::from_fn(n, n, |i, j| match (i < np, j < np) {
+        (true, true) => a[(i, j)],
+        (true, false) => 0.0,
+        (false, true) => bk_cm[(i - np, j)],
+        (false, false) => k.a[(i - np, j - np)],
+    });
+    let b_s = Mat::from_fn(n, bm.ncols(), |i, j| {
+        if i < np {
+            bm[(i, j)]
+        } else {
+            bk_dm[(i - np, j)]
+        }
+    });
+    let c_s = Mat::from_fn(k.ny(), n, |i, j| {
+        if j < np {
+            dk_cm[(i, j)]
+        } else {
+            k.c[(i, j - np)]
+        }
+    });
+    let d_s = &k.d * dm;
+    let no_delays = vec![0.0; k.ny()];
+    BlockResponse::new(
+        a_s.as_ref(),
+        b_s.as_ref(),
+        c_s.as_ref(),
+        d_s.as_ref(),
+        &no_delays,
+    )
 }
 
 /// Hashes the bits of a frequency (keys are `f64::to_bits`, already well spread in their
@@ -424,10 +499,10 @@ impl LoopCache<'_> {
         }
     }
 
-    /// Derives the seven `blended` loops at ω = `w` at once ([`all_loops_closed_round`]):
-    /// for the grid points, where every loop of every configuration is asked for.
-    fn derive_blended(&mut self, w: f64) {
-        let k = self.point(w);
+    /// Derives the seven `blended` loops of cached point `k` at once
+    /// ([`all_loops_closed_round`]): for the grid points, where every loop of every
+    /// configuration is asked for.
+    fn derive_blended(&mut self, k: usize) {
         let point = &mut self.values[k];
         if point.n_derived != 0 {
             return;
@@ -446,6 +521,11 @@ impl LoopCache<'_> {
     /// closed, at ω = `w`.
     fn loop_at(&mut self, w: f64, i: usize, closed: &[usize]) -> c64 {
         let k = self.point(w);
+        self.loop_at_point(k, i, closed)
+    }
+
+    /// [`loop_at`](Self::loop_at) at cached point `k`.
+    fn loop_at_point(&mut self, k: usize, i: usize, closed: &[usize]) -> c64 {
         let point = &mut self.values[k];
         let key = loop_key(i, closed);
         let n = usize::from(point.n_derived);
@@ -557,69 +637,90 @@ fn pivot_row<const R: usize>(rows: &[[c64; 7]; R], col: usize) -> usize {
 }
 
 /// The loop-at-a-time responses of all seven loops with the six others closed (the
-/// `blended` configuration), from one factorisation of I + L instead of seven Schur
-/// complements: with W = (I + L)⁻¹, the Schur complement gives 1/(1 + Lᵢ) = Wᵢᵢ, and
-/// L·W = I − W gives Lᵢ = (L·W)ᵢᵢ / Wᵢᵢ without the cancellation of 1/Wᵢᵢ − 1 where Lᵢ is
-/// small. Cheaper than seven 6×6 eliminations (the rigid case went from 23.5 M to 21.2 M
-/// instructions); the results agree with [`schur_loop`] to rounding (see the tests).
-#[allow(clippy::needless_range_loop)] // parallel arrays indexed alike
+/// `blended` configuration), from one inverse W = (I + L)⁻¹ instead of seven Schur
+/// complements: the Schur complement gives 1/(1 + Lᵢ) = Wᵢᵢ, and L·W = I − W gives
+/// Lᵢ = (L·W)ᵢᵢ / Wᵢᵢ without the cancellation of 1/Wᵢᵢ − 1 where Lᵢ is small. The results
+/// agree with [`schur_loop`] to rounding (see the tests).
+///
+/// W comes from Gauss–Jordan elimination with partial pivoting (by |Re| + |Im|, as in
+/// `schur_loop_k`) on [I + L | I], each row held as 16 real and 16 imaginary parts: every
+/// row operation is then the same four-wide vector operations on whole rows, which costs
+/// about a fifth of the instructions of a scalar LU and its seven solves.
 pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of
+            // calling a function compiled with `target_feature(enable = "avx2")`.
+            return unsafe { all_loops_closed_round_avx2(l) };
+        }
+    }
+    all_loops_closed_round_impl(l)
+}
+
+/// [`all_loops_closed_round_impl`] compiled for AVX2: the same operations in the same order
+/// (no fused multiply-adds), so bitwise the same result.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn all_loops_closed_round_avx2(l: &LoopMatrix) -> [c64; 7] {
+    all_loops_closed_round_impl(l)
+}
+
+#[allow(clippy::needless_range_loop)] // rows and lanes by index
+#[inline(always)]
+fn all_loops_closed_round_impl(l: &LoopMatrix) -> [c64; 7] {
     const K: usize = 7;
-    let zero = c64::new(0.0, 0.0);
-    // LU of A = I + L with partial pivoting (|Re| + |Im|, as in `schur_loop_k`); `perm[r]`
-    // is the original row now at r.
-    let mut a = *l;
-    for (r, row) in a.iter_mut().enumerate() {
-        row[r].re += 1.0;
+    const W: usize = 16; // [I + L | I], padded
+    let mut re = [[0.0f64; W]; K];
+    let mut im = [[0.0f64; W]; K];
+    for r in 0..K {
+        for c in 0..K {
+            re[r][c] = l[r][c].re;
+            im[r][c] = l[r][c].im;
+        }
+        re[r][r] += 1.0;
+        re[r][K + r] = 1.0;
     }
-    let mut perm = [0usize, 1, 2, 3, 4, 5, 6];
-    // Reciprocals of the pivots: one complex division each instead of one per use.
-    let mut inv_pivot = [zero; K];
     for col in 0..K {
-        let piv = pivot_row(&a, col);
-        a.swap(col, piv);
-        perm.swap(col, piv);
-        let inv = a[col][col].inv();
-        inv_pivot[col] = inv;
-        for row in col + 1..K {
-            let f = a[row][col] * inv;
-            a[row][col] = f;
-            for c in col + 1..K {
-                let v = a[col][c];
-                a[row][c] -= f * v;
+        // Pivot: the largest |Re| + |Im| from row `col` down; `!(v <= best)` also moves a NaN
+        // to the pivot, so that it propagates to the result.
+        let mut piv = col;
+        let mut best = re[col][col].abs() + im[col][col].abs();
+        for r in col + 1..K {
+            let v = re[r][col].abs() + im[r][col].abs();
+            #[allow(clippy::neg_cmp_op_on_partial_ord)]
+            if !(v <= best) {
+                piv = r;
+                best = v;
+            }
+        }
+        re.swap(col, piv);
+        im.swap(col, piv);
+        let inv = c64::new(re[col][col], im[col][col]).inv();
+        let (pr, pi) = (re[col], im[col]);
+        let (mut sr, mut si) = ([0.0; W], [0.0; W]);
+        for e in 0..W {
+            sr[e] = inv.re * pr[e] - inv.im * pi[e];
+            si[e] = inv.re * pi[e] + inv.im * pr[e];
+        }
+        re[col] = sr;
+        im[col] = si;
+        for r in (0..K).filter(|&r| r != col) {
+            let (fr, fi) = (re[r][col], im[r][col]);
+            for e in 0..W {
+                re[r][e] -= fr * sr[e] - fi * si[e];
+                im[r][e] -= fr * si[e] + fi * sr[e];
             }
         }
     }
-    // W = A⁻¹ column by column: P·A = L·U, so A·w = e_k is L·U·w = P·e_k.
-    let mut w = [[zero; K]; K]; // w[k] = column k of W
-    for k in 0..K {
-        let mut y = [zero; K];
-        for r in 0..K {
-            let mut acc = if perm[r] == k {
-                c64::new(1.0, 0.0)
-            } else {
-                zero
-            };
-            for c in 0..r {
-                acc -= a[r][c] * y[c];
-            }
-            y[r] = acc;
-        }
-        for r in (0..K).rev() {
-            let mut acc = y[r];
-            for c in r + 1..K {
-                acc -= a[r][c] * w[k][c];
-            }
-            w[k][r] = acc * inv_pivot[r];
-        }
-    }
-    let mut out = [zero; K];
+    // W[m][i] is at (re, im)[m][K + i].
+    let mut out = [c64::new(0.0, 0.0); K];
     for i in 0..K {
-        let mut num = zero;
+        let mut num = c64::new(0.0, 0.0);
         for m in 0..K {
-            num += l[i][m] * w[i][m];
+            num += l[i][m] * c64::new(re[m][K + i], im[m][K + i]);
         }
-        out[i] = num / w[i][i];
+        out[i] = num / c64::new(re[i][K + i], im[i][K + i]);
     }
     out
 }
@@ -814,23 +915,55 @@ fn finish_case(
     mut cache: LoopCache<'_>,
     df: Option<&RcsDescribing>,
 ) -> Result<CaseAnalysis, AnalysisError> {
-    for &w in grid {
-        if w.is_finite() && w > 0.0 {
-            cache.derive_blended(w);
+    let pairs: Vec<(Config, LoopId, Vec<usize>)> = CONFIGS
+        .iter()
+        .flat_map(|&cfg| {
+            cfg.loops()
+                .into_iter()
+                .map(move |lp| (cfg, lp, cfg.others(lp)))
+        })
+        .collect();
+    let mut loops = Vec::with_capacity(pairs.len());
+    let scan_ready = grid.first().is_some_and(|&w| w.is_finite() && w > 0.0)
+        && grid.windows(2).all(|p| p[0] < p[1] && p[1].is_finite());
+    if scan_ready {
+        // Every loop of every configuration on the grid in one pass: L(jω) once per point,
+        // the seven blended loops from one factorisation, the others by Schur complements;
+        // each loop's scan then reads its row (no lookup per loop and point).
+        let n = grid.len();
+        let ln_w: Vec<f64> = grid.iter().map(|w| w.ln()).collect();
+        let mut values = vec![c64::new(0.0, 0.0); pairs.len() * n];
+        for (k, &w) in grid.iter().enumerate() {
+            let point = cache.point(w);
+            cache.derive_blended(point);
+            for (p, (_, lp, others)) in pairs.iter().enumerate() {
+                values[p * n + k] = cache.loop_at_point(point, lp.index(), others);
+            }
         }
-    }
-    let mut loops = Vec::with_capacity(14);
-    for cfg in CONFIGS {
-        let closed = cfg.loops();
-        for &lp in &closed {
-            let others = cfg.others(lp);
-            let mut f = |w: f64| cache.loop_at(w, lp.index(), &others);
+        for (p, (cfg, lp, others)) in pairs.iter().enumerate() {
+            let row = &values[p * n..(p + 1) * n];
+            let mut f = |w: f64| cache.loop_at(w, lp.index(), others);
+            let on_grid = GridResponse {
+                w: grid,
+                ln_w: &ln_w,
+                l: row,
+            };
+            loops.push(LoopResult {
+                config: *cfg,
+                lp: *lp,
+                margins: loop_margins_on_grid(on_grid, &mut f, mopts),
+                response: keep_responses.then(|| (grid.to_vec(), row.to_vec())),
+            });
+        }
+    } else {
+        for (cfg, lp, others) in &pairs {
+            let mut f = |w: f64| cache.loop_at(w, lp.index(), others);
             let margins = loop_margins(&mut f, grid, mopts);
             let response =
                 keep_responses.then(|| (grid.to_vec(), grid.iter().map(|&w| f(w)).collect()));
             loops.push(LoopResult {
-                config: cfg,
-                lp,
+                config: *cfg,
+                lp: *lp,
                 margins,
                 response,
             });
@@ -920,6 +1053,38 @@ mod tests {
     /// The seven `blended` loops from one inverse equal seven Schur complements by faer's LU,
     /// on random L (with zero leading pivots, so that rows must be exchanged) and on L with
     /// small loops (|L| ~ 1e-6, where 1/Wᵢᵢ − 1 would lose six digits).
+    #[test]
+    fn series_connection_gives_the_product_of_the_two_responses() {
+        // The rigid model has no delays between plant and controller: L comes from their
+        // series connection. It must equal −K·P·M from the two responses, which the GPU
+        // backend evaluates, across the analysis range.
+        let (_, v) = crate::vehicle::builtin("shuttle-entry").unwrap();
+        let d = crate::control::design(&v).unwrap();
+        let opts = AnalysisOptions {
+            plant: Some(PlantOptions::rigid(
+                v.options.rate_axes,
+                v.options.turn_coordination,
+            )),
+            flex_filters: false,
+            ..AnalysisOptions::default()
+        };
+        let model = CaseModel::new(&v, &d, &opts).unwrap();
+        assert!(model.series_resp.is_some());
+        let mut worst = 0.0f64;
+        for k in 0..=110 {
+            let w = 10f64.powf(-3.0 + 5.5 * k as f64 / 110.0);
+            let (a, b) = (model.loop_matrix(w), model.loop_matrix_product(w));
+            let scale = b.iter().flatten().map(|z| z.norm()).fold(0.0, f64::max);
+            for (x, y) in a.iter().flatten().zip(b.iter().flatten()) {
+                worst = worst.max((x - y).norm() / scale);
+            }
+        }
+        assert!(worst < 1e-13, "{worst:e}");
+        // With delays (the flex model's sensors), the product is used.
+        let full = CaseModel::new(&v, &d, &AnalysisOptions::default()).unwrap();
+        assert!(full.series_resp.is_none());
+    }
+
     #[test]
     fn all_loops_from_one_inverse_equal_their_schur_complements() {
         let all = [0usize, 1, 2, 3, 4, 5, 6];

@@ -350,12 +350,6 @@ pub fn loop_margins(
     opts: &MarginOptions,
 ) -> LoopMargins {
     let mut probe = Probe { l, evaluations: 0 };
-    let ln_w_tol = if opts.rel_tol.is_finite() && opts.rel_tol > 0.0 {
-        opts.rel_tol.max(4.0 * f64::EPSILON)
-    } else {
-        MarginOptions::default().rel_tol
-    };
-
     let mut freqs: Vec<f64> = grid
         .iter()
         .copied()
@@ -368,10 +362,68 @@ pub fn loop_margins(
     // Sized up front: a filtered collect would grow (and copy) the vector ten times over.
     let mut samples: Vec<Point> = Vec::with_capacity(freqs.len());
     samples.extend(freqs.iter().filter_map(|&w| probe.at(w)));
+    margins_from_samples(probe, &samples, opts)
+}
 
+/// L(jω) of one loop on a frequency grid, already evaluated: `w` strictly ascending, finite
+/// and positive, `ln_w[k] = ln w[k]`, `l[k] = L(j·w[k])`. The caller that analyses many loops
+/// on one grid evaluates them together and shares `w` and `ln_w`.
+#[derive(Debug, Clone, Copy)]
+pub struct GridResponse<'a> {
+    pub w: &'a [f64],
+    pub ln_w: &'a [f64],
+    pub l: &'a [c64],
+}
+
+/// [`loop_margins`] with the grid scan already evaluated (`grid`), `l` called only for the
+/// refinements. The same result as `loop_margins(l, grid.w, opts)` when `l` agrees with
+/// `grid.l`; `evaluations` counts the grid points as evaluations. A grid that is not strictly
+/// ascending, finite and positive is rejected (panics): it is the caller's contract.
+pub fn loop_margins_on_grid(
+    grid: GridResponse<'_>,
+    l: &mut dyn FnMut(f64) -> c64,
+    opts: &MarginOptions,
+) -> LoopMargins {
+    let GridResponse { w, ln_w, l: values } = grid;
+    assert!(
+        w.len() == ln_w.len() && w.len() == values.len(),
+        "one ln ω and one L per grid frequency"
+    );
+    assert!(
+        w.first().is_none_or(|&w0| w0.is_finite() && w0 > 0.0)
+            && w.windows(2).all(|p| p[0] < p[1] && p[1].is_finite()),
+        "grid frequencies strictly ascending, finite and positive"
+    );
+    let mut samples: Vec<Point> = Vec::with_capacity(w.len());
+    samples.extend(
+        (w.iter().zip(ln_w).zip(values))
+            .filter(|(_, l)| l.re.is_finite() && l.im.is_finite())
+            .map(|((&w, &x), &l)| Point { x, w, l }),
+    );
+    let probe = Probe {
+        l,
+        evaluations: w.len(),
+    };
+    margins_from_samples(probe, &samples, opts)
+}
+
+/// The margins from the valid grid samples (ascending): the scan, the refinements and the
+/// flex-band peak.
+fn margins_from_samples(
+    mut probe: Probe<'_>,
+    samples: &[Point],
+    opts: &MarginOptions,
+) -> LoopMargins {
+    let ln_w_tol = if opts.rel_tol.is_finite() && opts.rel_tol > 0.0 {
+        opts.rel_tol.max(4.0 * f64::EPSILON)
+    } else {
+        MarginOptions::default().rel_tol
+    };
+    let mag2: Vec<f64> = samples.iter().map(|p| p.l.norm_sqr()).collect();
     let mut scan = Scan {
         probe: &mut probe,
-        samples: &samples,
+        samples,
+        magnitude: MagnitudeKeys::of(samples, &mag2),
         ln_w_tol,
         crossovers: Vec::new(),
         gain_peaks: Vec::new(),
@@ -381,13 +433,15 @@ pub fn loop_margins(
     let Scan {
         mut crossovers,
         gain_peaks,
+        magnitude,
         ..
     } = scan;
 
     let flex_peak = opts.flex_band_rad_s.and_then(|band| {
         flex_band_peak(
             &mut probe,
-            &samples,
+            samples,
+            &magnitude,
             band,
             opts.flex_refine_count,
             &gain_peaks,
@@ -396,6 +450,49 @@ pub fn loop_margins(
 
     crossovers.sort_by(|a, b| a.freq_rad_s.total_cmp(&b.freq_rad_s));
     summarise(crossovers, flex_peak, probe.evaluations)
+}
+
+/// Per-sample keys that order the samples as `ln|L|` does, compared with `unit` (the key of
+/// `|L| = 1`), without a logarithm per sample: `|L|²` when every sample's square is a normal
+/// number (always, for a loop gain between 1e-145 and 1e145), else `ln|L|` itself.
+struct MagnitudeKeys {
+    keys: Vec<f64>,
+    /// `true`: the keys are `|L|²`.
+    squared: bool,
+}
+
+impl MagnitudeKeys {
+    fn of(samples: &[Point], mag2: &[f64]) -> MagnitudeKeys {
+        if mag2.iter().all(|&m| (1e-290..1e290).contains(&m)) {
+            MagnitudeKeys {
+                keys: mag2.to_vec(),
+                squared: true,
+            }
+        } else {
+            MagnitudeKeys {
+                keys: samples.iter().map(Point::log_mag).collect(),
+                squared: false,
+            }
+        }
+    }
+
+    /// The key of `|L| = 1`.
+    fn unit(&self) -> f64 {
+        if self.squared {
+            1.0
+        } else {
+            0.0
+        }
+    }
+
+    /// The key of `ln|L| = x`.
+    fn of_ln(&self, x: f64) -> f64 {
+        if self.squared {
+            (2.0 * x).exp()
+        } else {
+            x
+        }
+    }
 }
 
 /// A local model of the loop around a grid sample: a constant plus one pole,
@@ -525,6 +622,7 @@ fn lowest_by_model(samples: &[Point], k: usize, objective: &dyn Fn(&Point) -> f6
 struct Scan<'p, 'l, 's> {
     probe: &'p mut Probe<'l>,
     samples: &'s [Point],
+    magnitude: MagnitudeKeys,
     ln_w_tol: f64,
     crossovers: Vec<Crossover>,
     /// Converged `|L|` maxima found while looking for hidden gain crossovers, keyed by the
@@ -535,11 +633,14 @@ struct Scan<'p, 'l, 's> {
 impl Scan<'_, '_, '_> {
     fn gain_crossovers(&mut self, window_db: f64) {
         let samples = self.samples;
-        let f: Vec<f64> = samples.iter().map(Point::log_mag).collect();
-        self.exact_hits(Criterion::Gain, |k| f[k] == 0.0);
+        // The scan compares keys ordered as ln|L| (see `MagnitudeKeys`); the logarithm itself
+        // is taken only around a bracket, for its root estimate.
+        let f = std::mem::take(&mut self.magnitude.keys);
+        let unit = self.magnitude.unit();
+        self.exact_hits(Criterion::Gain, |k| f[k] == unit);
         for k in 1..samples.len() {
-            if f[k - 1] * f[k] < 0.0 {
-                let guess = grid_root_estimate(|m| f[m], samples, k);
+            if (f[k - 1] < unit && f[k] > unit) || (f[k - 1] > unit && f[k] < unit) {
+                let guess = grid_root_estimate(|m| samples[m].log_mag(), samples, k);
                 self.refine(Criterion::Gain, samples[k - 1], samples[k], guess);
             }
         }
@@ -551,10 +652,12 @@ impl Scan<'_, '_, '_> {
         } else {
             window_db * std::f64::consts::LN_10 / 20.0
         };
+        let (peak_floor, dip_ceiling) =
+            (self.magnitude.of_ln(-window), self.magnitude.of_ln(window));
         for k in 1..samples.len().saturating_sub(1) {
             let (before, here, after) = (f[k - 1], f[k], f[k + 1]);
-            let peak_below = here < 0.0 && here > before && here >= after && -here <= window;
-            let dip_above = here > 0.0 && here < before && here <= after && here <= window;
+            let peak_below = here < unit && here > before && here >= after && here >= peak_floor;
+            let dip_above = here > unit && here < before && here <= after && here <= dip_ceiling;
             if !(peak_below || dip_above) {
                 continue;
             }
@@ -567,6 +670,7 @@ impl Scan<'_, '_, '_> {
                 self.gain_peaks.push((k, peak));
             }
         }
+        self.magnitude.keys = f;
     }
 
     fn phase_crossovers(&mut self, window_deg: f64) {
@@ -589,9 +693,31 @@ impl Scan<'_, '_, '_> {
         } else {
             window_deg.to_radians()
         };
-        let angle: Vec<f64> = samples
+        // |arg(−L)| is compared through tan(|arg(−L)|/2) = |Im L|/(|L| − Re L), which is
+        // monotone in it on [0, π) and free of cancellation where Re L < 0 (the only samples
+        // that can start a search): no arctangent per sample.
+        let window_key = if window >= std::f64::consts::PI {
+            f64::INFINITY
+        } else {
+            (0.5 * window).tan()
+        };
+        let magnitude = &self.magnitude;
+        let half_angle: Vec<f64> = samples
             .iter()
-            .map(Point::angle_from_negative_axis)
+            .zip(&magnitude.keys)
+            .map(|(p, &key)| {
+                let norm = if magnitude.squared {
+                    key.sqrt()
+                } else {
+                    p.l.norm()
+                };
+                // (|L| − Re)(|L| + Re) = Im²: the form without cancellation on each side.
+                if p.l.re <= 0.0 {
+                    p.l.im.abs() / (norm - p.l.re)
+                } else {
+                    (norm + p.l.re) / p.l.im.abs()
+                }
+            })
             .collect();
         for k in 1..samples.len().saturating_sub(1) {
             let same_side = {
@@ -602,15 +728,15 @@ impl Scan<'_, '_, '_> {
                     && samples[k - 1].l.im != 0.0
                     && samples[k + 1].l.im != 0.0
             };
-            let here = angle[k].abs();
-            let closest = here < angle[k - 1].abs() && here <= angle[k + 1].abs();
-            if !(same_side && closest && samples[k].l.re < 0.0 && here <= window) {
+            let here = half_angle[k];
+            let closest = here < half_angle[k - 1] && here <= half_angle[k + 1];
+            if !(same_side && closest && samples[k].l.re < 0.0 && here <= window_key) {
                 continue;
             }
-            // Drive the angle towards (and through) zero from the side the grid is on. Points
-            // in the right half plane are never a phase crossover: give them a large value so
-            // the search moves away from them.
-            let sign = angle[k].signum();
+            // Drive the angle towards (and through) zero from the side the grid is on (arg(−L)
+            // has the sign of −Im L). Points in the right half plane are never a phase
+            // crossover: give them a large value so the search moves away from them.
+            let sign = -samples[k].l.im.signum();
             let objective = move |p: &Point| {
                 if p.l.re < 0.0 {
                     sign * p.angle_from_negative_axis()
@@ -992,6 +1118,7 @@ struct BandPoint {
 fn flex_band_peak(
     probe: &mut Probe<'_>,
     samples: &[Point],
+    magnitude: &MagnitudeKeys,
     band: (f64, f64),
     refine_count: usize,
     gain_peaks: &[(usize, Point)],
@@ -1026,7 +1153,13 @@ fn flex_band_peak(
         list.extend(edge(probe, hi));
     }
 
-    let f: Vec<f64> = list.iter().map(|b| b.point.log_mag()).collect();
+    // Ordered as ln|L| (see `MagnitudeKeys`).
+    let key = |b: &BandPoint| match b.grid_index {
+        Some(k) => magnitude.keys[k],
+        None if magnitude.squared => b.point.l.norm_sqr(),
+        None => b.point.log_mag(),
+    };
+    let f: Vec<f64> = list.iter().map(key).collect();
     let mut peak = *list
         .iter()
         .zip(&f)
@@ -1038,8 +1171,14 @@ fn flex_band_peak(
     // peak may lie between the edge and the first grid point inside. If the grid keeps rising
     // outside, `|L|` is simply falling into the band and the edge value is the band maximum;
     // searching there would only walk towards the edge at golden-section speed.
-    let outside_lo = samples.iter().rev().find(|p| p.w < lo).map(Point::log_mag);
-    let outside_hi = samples.iter().find(|p| p.w > hi).map(Point::log_mag);
+    let outside_lo = samples
+        .iter()
+        .rposition(|p| p.w < lo)
+        .map(|k| magnitude.keys[k]);
+    let outside_hi = samples
+        .iter()
+        .position(|p| p.w > hi)
+        .map(|k| magnitude.keys[k]);
     let n = list.len();
     let is_edge = |j: usize| list[j].grid_index.is_none();
     let mut maxima: Vec<usize> = (0..n)
@@ -1087,7 +1226,7 @@ fn flex_band_peak(
             None if bounded_below() => None,
             None => {
                 let (left, right) = (j.saturating_sub(1), (j + 1).min(n - 1));
-                let start = interior.then(|| (list[j].point, -f[j]));
+                let start = interior.then(|| (list[j].point, -list[j].point.log_mag()));
                 minimise(
                     probe,
                     list[left].point.x,
@@ -1717,6 +1856,74 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// [`loop_margins_on_grid`] on `l` sampled at `grid`.
+    fn margins_on_grid(l: &dyn Fn(f64) -> c64, grid: &[f64], opts: &MarginOptions) -> LoopMargins {
+        let ln_w: Vec<f64> = grid.iter().map(|w| w.ln()).collect();
+        let values: Vec<c64> = grid.iter().map(|&w| l(w)).collect();
+        let on_grid = GridResponse {
+            w: grid,
+            ln_w: &ln_w,
+            l: &values,
+        };
+        loop_margins_on_grid(on_grid, &mut |w| l(w), opts)
+    }
+
+    #[test]
+    fn presampled_grid_gives_the_same_margins() {
+        // Crossovers, hidden pairs and a flex-band peak, with and without an axis pole on
+        // the grid (a non-finite sample is skipped either way).
+        let flex = MarginOptions {
+            flex_band_rad_s: Some((5.0, 20.0)),
+            ..Default::default()
+        };
+        let grid = analysis_grid(0.01, 100.0, 20, &flex_poles(ZETA, WF));
+        type Case = (Box<dyn Fn(f64) -> c64>, Vec<f64>, MarginOptions);
+        let cases: Vec<Case> = vec![
+            (
+                Box::new(third_order(3.0)),
+                logspace(0.01, 100.0, 81),
+                MarginOptions::default(),
+            ),
+            (
+                Box::new(flexible_loop(gain_for_peak(1.004), ZETA, WF)),
+                grid.clone(),
+                flex.clone(),
+            ),
+            (
+                Box::new(flexible_loop(gain_for_peak(0.5), ZETA, WF)),
+                grid,
+                flex,
+            ),
+            (
+                Box::new(|w: f64| c64::new(1.0, 0.0) / (jw(w) * (jw(w) * jw(w) + 1.0))),
+                logspace(0.1, 10.0, 41),
+                MarginOptions::default(),
+            ),
+        ];
+        for (l, grid, opts) in &cases {
+            let a = loop_margins(&mut |w| l(w), grid, opts);
+            assert!(!a.crossovers.is_empty());
+            assert_eq!(margins_on_grid(l, grid, opts), a);
+        }
+    }
+
+    #[test]
+    fn loop_gains_beyond_the_squared_range_give_the_same_crossover() {
+        // k/(jω)³ reaches |L| = 1e180 at ω = 1e-60, where |L|² overflows: the scan then
+        // orders the samples by ln|L| itself and finds the same crossover, ω = k^{1/3}, with
+        // PM = −90°.
+        let k = 8.0;
+        let l = move |w: f64| c64::new(k, 0.0) / (jw(w) * jw(w) * jw(w));
+        let wide = logspace(1e-60, 1e3, 400);
+        let m = margins_on_grid(&l, &wide, &MarginOptions::default());
+        assert_rel("crossover", m.pm_freq_rad_s.unwrap(), 2.0, 1e-9);
+        assert_abs("PM", m.pm_deg.unwrap(), -90.0, 1e-9);
+        assert_eq!(
+            m,
+            loop_margins(&mut |w| l(w), &wide, &MarginOptions::default())
+        );
     }
 
     #[test]
