@@ -487,10 +487,11 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
         Some(gpu) => {
             use disperse_kernels::Backend;
             let (plant, controller) = prepared.model.responses();
+            let frequencies = prepared.response_frequencies(df.as_ref());
             let job = disperse_kernels::ResponseJob {
                 plant,
                 controller,
-                grid: &prepared.grid,
+                grid: &frequencies,
             };
             gpu.loop_responses(&[job])?.pop()
         }

@@ -499,22 +499,32 @@ impl LoopCache<'_> {
         }
     }
 
-    /// Derives the seven `blended` loops of cached point `k` at once
-    /// ([`all_loops_closed_round`]): for the grid points, where every loop of every
-    /// configuration is asked for.
-    fn derive_blended(&mut self, k: usize) {
+    /// Every loop/configuration pair of `pairs` (the 14 of [`CONFIGS`]) at cached point `k`,
+    /// recorded for later requests: the blended loops from one factorisation, the others by
+    /// Schur complements.
+    fn derive_all(&mut self, k: usize, pairs: &[(Config, LoopId, Vec<usize>)]) -> Vec<c64> {
         let point = &mut self.values[k];
-        if point.n_derived != 0 {
-            return;
+        if point.n_derived != 0 || pairs.len() > point.derived.len() {
+            // Some already derived (or an unexpected pair list): one at a time.
+            return pairs
+                .iter()
+                .map(|(_, lp, others)| self.loop_at_point(k, lp.index(), others))
+                .collect();
         }
-        for (i, v) in all_loops_closed_round(&point.l).into_iter().enumerate() {
-            let mut others = [0usize; 6];
-            for (slot, c) in others.iter_mut().zip((0..7).filter(|&c| c != i)) {
-                *slot = c;
-            }
-            point.derived[i] = (loop_key(i, &others), v);
+        let blended = all_loops_closed_round(&point.l);
+        let mut out = Vec::with_capacity(pairs.len());
+        for (slot, (cfg, lp, others)) in point.derived.iter_mut().zip(pairs) {
+            let i = lp.index();
+            let v = if others.len() == 6 && *cfg == Config::Blended {
+                blended[i]
+            } else {
+                schur_loop(&point.l, i, others)
+            };
+            *slot = (loop_key(i, others), v);
+            out.push(v);
         }
-        point.n_derived = 7;
+        point.n_derived = pairs.len() as u8;
+        out
     }
 
     /// Loop-at-a-time response of loop `i` with the loops `closed` (not containing `i`)
@@ -869,17 +879,30 @@ pub fn prepare_case(
 }
 
 impl PreparedCase {
-    /// Margins (and, with `df`, the limit-cycle check) of a prepared case. `grid_values`, when
-    /// given, holds L(jω) at every point of [`grid`](Self::grid), in order, from a batched
-    /// backend; any other frequency the searches need is evaluated here. Without it,
-    /// everything is evaluated here. Values equal to [`CaseModel::loop_matrix`]'s give the
-    /// same results either way (the GPU's differ from them at rounding level, and so do its
-    /// results).
+    /// Where a batched backend evaluates L(jω) for [`finish`](Self::finish): the analysis
+    /// [`grid`](Self::grid), then, with the limit-cycle check, the frequencies of its scan
+    /// ([`crate::limitcycle::scan_frequencies`]), where every RCS loop needs the exact L.
+    pub fn response_frequencies(&self, df: Option<&RcsDescribing>) -> Vec<f64> {
+        let mut w = self.grid.clone();
+        if let Some(df) = df {
+            // Tables that cannot be scanned fail the check itself, in `finish`.
+            w.extend(crate::limitcycle::scan_frequencies(df).unwrap_or_default());
+        }
+        w
+    }
+
+    /// Margins (and, with `df`, the limit-cycle check) of a prepared case. `values`, when
+    /// given, holds L(jω) at every frequency of [`response_frequencies`](Self::response_frequencies)
+    /// (of the same `df`), in order, from a batched backend; any other frequency the searches
+    /// need is evaluated here. Without it, everything is evaluated here. Values equal to
+    /// [`CaseModel::loop_matrix`]'s give the same results either way (the GPU's differ from
+    /// them at rounding level, and so do its results).
     pub fn finish(
         self,
-        grid_values: Option<Vec<LoopMatrix>>,
+        values: Option<Vec<LoopMatrix>>,
         df: Option<&RcsDescribing>,
     ) -> Result<CaseAnalysis, AnalysisError> {
+        let frequencies = values.as_ref().map(|_| self.response_frequencies(df));
         let PreparedCase {
             model,
             grid,
@@ -892,9 +915,13 @@ impl PreparedCase {
             index: HashMap::with_capacity_and_hasher(grid.len() * 2, Default::default()),
             values: Vec::with_capacity(grid.len() * 2),
         };
-        if let Some(values) = grid_values {
-            assert_eq!(values.len(), grid.len(), "one L(jω) per grid point");
-            for (&w, l) in grid.iter().zip(values) {
+        if let (Some(values), Some(frequencies)) = (values, frequencies) {
+            assert_eq!(
+                values.len(),
+                frequencies.len(),
+                "one L(jω) per response frequency"
+            );
+            for (&w, l) in frequencies.iter().zip(values) {
                 if let std::collections::hash_map::Entry::Vacant(e) = cache.index.entry(w.to_bits())
                 {
                     e.insert(cache.values.len());
@@ -935,9 +962,8 @@ fn finish_case(
         let mut values = vec![c64::new(0.0, 0.0); pairs.len() * n];
         for (k, &w) in grid.iter().enumerate() {
             let point = cache.point(w);
-            cache.derive_blended(point);
-            for (p, (_, lp, others)) in pairs.iter().enumerate() {
-                values[p * n + k] = cache.loop_at_point(point, lp.index(), others);
+            for (p, v) in cache.derive_all(point, &pairs).into_iter().enumerate() {
+                values[p * n + k] = v;
             }
         }
         for (p, (cfg, lp, others)) in pairs.iter().enumerate() {
@@ -1083,6 +1109,47 @@ mod tests {
         // With delays (the flex model's sensors), the product is used.
         let full = CaseModel::new(&v, &d, &AnalysisOptions::default()).unwrap();
         assert!(full.series_resp.is_none());
+    }
+
+    #[test]
+    fn response_frequencies_cover_the_limit_cycle_scan_and_change_nothing() {
+        // A batched backend evaluates L at `response_frequencies`: the analysis grid and the
+        // DF scan's columns. Every column is a frequency where the check needs the exact L,
+        // and values supplied there give the same analysis as evaluating everything here.
+        let (_, v) = crate::vehicle::builtin("shuttle-entry").unwrap();
+        let d = crate::control::design(&v).unwrap();
+        let opts = AnalysisOptions {
+            plant: Some(PlantOptions::rigid(
+                v.options.rate_axes,
+                v.options.turn_coordination,
+            )),
+            flex_filters: false,
+            ..AnalysisOptions::default()
+        };
+        let mix = crate::plant::mixing(&v).unwrap();
+        let df = crate::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
+        let p = prepare_case(&v, &d, &opts).unwrap();
+        let scan = crate::limitcycle::scan_frequencies(&df).unwrap();
+        let w = p.response_frequencies(Some(&df));
+        assert_eq!(w.len(), p.grid.len() + scan.len());
+        assert_eq!(&w[p.grid.len()..], &scan[..]);
+
+        let mut asked: Vec<u64> = Vec::new();
+        let mut loop_at = |w: f64, i: usize, closed: &[usize]| {
+            asked.push(w.to_bits());
+            schur_loop(&p.model.loop_matrix(w), i, closed)
+        };
+        rcs_limit_cycles(&df, &p.grid, &mut loop_at).unwrap();
+        assert!(scan.iter().all(|w| asked.contains(&w.to_bits())));
+
+        let values: Vec<LoopMatrix> = w.iter().map(|&w| p.model.loop_matrix(w)).collect();
+        let supplied = p.finish(Some(values), Some(&df)).unwrap();
+        let here = prepare_case(&v, &d, &opts)
+            .unwrap()
+            .finish(None, Some(&df))
+            .unwrap();
+        assert!(!supplied.limit_cycles.is_empty());
+        assert_eq!(supplied, here);
     }
 
     #[test]

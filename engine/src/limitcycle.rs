@@ -261,6 +261,13 @@ fn scan_options(df: &RcsDescribing) -> LimitCycleOptions {
     opts
 }
 
+/// The frequencies of the limit-cycle scan's columns (the same for every axis): every RCS
+/// loop's exact L(jω) is needed there, so a batched backend evaluates them with the analysis
+/// grid (see [`crate::analysis::PreparedCase::response_frequencies`]).
+pub fn scan_frequencies(df: &RcsDescribing) -> Result<Vec<f64>, DescribingError> {
+    Ok(scan_nodes(&scan_options(df))?.1)
+}
+
 /// N(a, ω) of `axis` at the nodes of [`check_loop`]'s scan grid (`None` for an axis the jets
 /// never fire on), for [`check_loop_with_scan`]: every loop seen through one axis shares it.
 pub fn scan_values(df: &RcsDescribing, axis: usize) -> Option<&ScanDf> {
@@ -361,7 +368,7 @@ pub fn spline_knots(df: &RcsDescribing, grid: &[f64]) -> Result<Vec<f64>, Descri
     let first = grid.partition_point(|&w| w < lo).saturating_sub(2);
     let last = (grid.partition_point(|&w| w <= hi) + 2).min(grid.len());
     let mut knots: Vec<f64> = grid[first..last].to_vec();
-    knots.extend(scan_nodes(&scan_options(df))?.1);
+    knots.extend(scan_frequencies(df)?);
     knots.sort_by(f64::total_cmp);
     knots.dedup();
     Ok(knots)

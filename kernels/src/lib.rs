@@ -2,8 +2,9 @@
 //! and a wgpu [`GpuBackend`] (WGSL in `kernels/shaders/`), same inputs, same outputs.
 //!
 //! The batched stage is the loop-transfer frequency response: for each case of a batch,
-//! L(jω) = −K(jω)·P(jω) (7×7, every loop open) at every point of that case's frequency grid
-//! ([`disperse_engine::analysis::PreparedCase::grid`]). The stages before it (model build,
+//! L(jω) = −K(jω)·P(jω) (7×7, every loop open) at every frequency the case's analysis reads
+//! on a fixed list: its analysis grid and, with the describing-function check, the columns of
+//! the limit-cycle scan ([`disperse_engine::analysis::PreparedCase::response_frequencies`]). The stages before it (model build,
 //! closed-loop eigenvalues, the grid) and after it (crossover refinement, margins, the
 //! describing-function search) stay on the CPU, one case per rayon task; see
 //! `disperse_sweeps::runner` for how a sweep pipelines them.

@@ -487,15 +487,22 @@ fn analyse_batch_gpu(
     let mut previous: Option<(Vec<PreparedRow>, Vec<Vec<_>>, f64)> = None;
     for i in 0..chunks.len() {
         let rows = current.take().expect("prepared sub-batch");
+        // The analysis grid and, with the DF check, the scan frequencies of every RCS loop.
+        let frequencies: Vec<Vec<f64>> = rows
+            .iter()
+            .filter_map(|(_, _, p, _)| p.as_ref().ok())
+            .map(|(p, tables)| p.response_frequencies(tables.as_deref()))
+            .collect();
         let jobs: Vec<ResponseJob<'_>> = rows
             .iter()
             .filter_map(|(_, _, p, _)| p.as_ref().ok())
-            .map(|(p, _)| {
+            .zip(&frequencies)
+            .map(|((p, _), w)| {
                 let (plant, controller) = p.model.responses();
                 ResponseJob {
                     plant,
                     controller,
-                    grid: &p.grid,
+                    grid: w,
                 }
             })
             .collect();
