@@ -483,7 +483,9 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
     };
     let prepared = disperse_engine::analysis::prepare_case(&v, &design, &opts)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
-    let grid_values = match gpu_backend(args.backend)? {
+    // With a GPU: L(jω) at the grid and the DF scan's columns there, and the loci scan of
+    // every RCS loop from those values.
+    let (grid_values, scan_flags) = match gpu_backend(args.backend)? {
         Some(gpu) => {
             use disperse_kernels::Backend;
             let (plant, controller) = prepared.model.responses();
@@ -493,12 +495,22 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
                 controller,
                 grid: &frequencies,
             };
-            gpu.loop_responses(&[job])?.pop()
+            let values = gpu.loop_responses(&[job])?.pop();
+            let flags = match (&df, &values) {
+                (Some(df), Some(v)) => {
+                    let loops = disperse_kernels::scan_loops(df, &v[prepared.grid.len()..]);
+                    disperse_kernels::case_scan_flags(&*gpu, &[Some((df, &loops))])?
+                        .pop()
+                        .flatten()
+                }
+                _ => None,
+            };
+            (values, flags)
         }
-        None => None,
+        None => (None, None),
     };
     let a = prepared
-        .finish(grid_values, df.as_ref())
+        .finish_with_scan_flags(grid_values, df.as_ref(), scan_flags)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
     if let Some(dir) = &args.plots {
         write_plots(dir, &a, df.as_ref())?;

@@ -55,7 +55,7 @@ fn main() {
             let mut check = || {
                 // The spline is part of the check (built per loop from L at the knots).
                 let spline = LogSpline::new(values.clone()).unwrap();
-                check_loop_polished(&df, i, scan_values(&df, i), &mut l, &spline).unwrap()
+                check_loop_polished(&df, i, scan_values(&df, i), &mut l, &spline, None).unwrap()
             };
             let r = check();
             let t = Instant::now();

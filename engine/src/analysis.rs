@@ -787,39 +787,56 @@ pub struct PreparedCase {
     keep_responses: bool,
 }
 
+/// The loop/configuration pairs the limit-cycle check searches, in its order: every RCS
+/// loop of `rcs_only`, then of `blended`, with the other loops of the configuration (closed
+/// around it). A batched loci scan lists its jobs in this order.
+pub fn rcs_check_pairs() -> Vec<(Config, LoopId, Vec<usize>)> {
+    [Config::RcsOnly, Config::Blended]
+        .into_iter()
+        .flat_map(|cfg| {
+            cfg.loops()
+                .into_iter()
+                .filter(|l| l.is_rcs())
+                .map(move |lp| (cfg, lp, cfg.others(lp)))
+        })
+        .collect()
+}
+
 /// The limit-cycle check of every RCS loop of `rcs_only` and `blended` (the continuous and
 /// the sampled analyses alike): `loop_at(ω, i, closed)` is loop i's loop-at-a-time response
 /// with the loops `closed` closed, already known on `grid` (the margins evaluated it there).
 /// Each loop is searched on a spline of its L through the grid and the scan frequencies and
-/// polished on the exact L ([`crate::limitcycle::check_loop_polished`]).
+/// polished on the exact L ([`crate::limitcycle::check_loop_polished`]). `scan_flags`, when
+/// given, holds each pair's scan block flags ([`rcs_check_pairs`] order; empty for none).
 pub(crate) fn rcs_limit_cycles(
     df: &RcsDescribing,
     grid: &[f64],
     loop_at: &mut dyn FnMut(f64, usize, &[usize]) -> c64,
+    scan_flags: Option<&[Vec<u8>]>,
 ) -> Result<Vec<LimitCycleRow>, crate::describing::DescribingError> {
     let knots = crate::limitcycle::spline_knots(df, grid)?;
     let mut rows = Vec::with_capacity(8);
-    for cfg in [Config::RcsOnly, Config::Blended] {
-        let closed = cfg.loops();
-        for &lp in closed.iter().filter(|l| l.is_rcs()) {
-            let others = cfg.others(lp);
-            let mut f = |w: f64| loop_at(w, lp.index(), &others);
-            let axis = lp.index();
-            let scan = crate::limitcycle::scan_values(df, axis);
-            let knots: Vec<(f64, c64)> = knots.iter().map(|&w| (w, f(w))).collect();
-            let result = match crate::limitcycle::LogSpline::new(knots) {
-                Some(spline) => {
-                    crate::limitcycle::check_loop_polished(df, axis, scan, &mut f, &spline)?
-                }
-                None => crate::limitcycle::check_loop_with_scan(df, axis, scan, &mut f)?,
-            };
-            rows.push(LimitCycleRow {
-                config: cfg,
-                lp,
-                result,
-                jet_levels_per_demand: df.jet_levels_per_demand[axis],
-            });
-        }
+    for (k, (cfg, lp, others)) in rcs_check_pairs().into_iter().enumerate() {
+        let mut f = |w: f64| loop_at(w, lp.index(), &others);
+        let axis = lp.index();
+        let scan = crate::limitcycle::scan_values(df, axis);
+        let flags = scan_flags
+            .and_then(|f| f.get(k))
+            .filter(|f| !f.is_empty())
+            .map(Vec::as_slice);
+        let knots: Vec<(f64, c64)> = knots.iter().map(|&w| (w, f(w))).collect();
+        let result = match crate::limitcycle::LogSpline::new(knots) {
+            Some(spline) => {
+                crate::limitcycle::check_loop_polished(df, axis, scan, &mut f, &spline, flags)?
+            }
+            None => crate::limitcycle::check_loop_with_scan(df, axis, scan, &mut f)?,
+        };
+        rows.push(LimitCycleRow {
+            config: cfg,
+            lp,
+            result,
+            jet_levels_per_demand: df.jet_levels_per_demand[axis],
+        });
     }
     Ok(rows)
 }
@@ -902,6 +919,19 @@ impl PreparedCase {
         values: Option<Vec<LoopMatrix>>,
         df: Option<&RcsDescribing>,
     ) -> Result<CaseAnalysis, AnalysisError> {
+        self.finish_with_scan_flags(values, df, None)
+    }
+
+    /// [`finish`](Self::finish) with the limit-cycle scan's block flags of every RCS loop
+    /// from a batched loci scan ([`rcs_check_pairs`] order, each as
+    /// [`ScanDf::exact_flags`](crate::describing::ScanDf::exact_flags) of the loop's L at
+    /// the scan columns): the same result.
+    pub fn finish_with_scan_flags(
+        self,
+        values: Option<Vec<LoopMatrix>>,
+        df: Option<&RcsDescribing>,
+        scan_flags: Option<Vec<Vec<u8>>>,
+    ) -> Result<CaseAnalysis, AnalysisError> {
         let frequencies = values.as_ref().map(|_| self.response_frequencies(df));
         let PreparedCase {
             model,
@@ -929,7 +959,16 @@ impl PreparedCase {
                 }
             }
         }
-        finish_case(&model, &grid, eigen, &mopts, keep_responses, cache, df)
+        let limit_cycles = df.map(|df| (df, scan_flags.as_deref()));
+        finish_case(
+            &model,
+            &grid,
+            eigen,
+            &mopts,
+            keep_responses,
+            cache,
+            limit_cycles,
+        )
     }
 }
 
@@ -940,7 +979,7 @@ fn finish_case(
     mopts: &MarginOptions,
     keep_responses: bool,
     mut cache: LoopCache<'_>,
-    df: Option<&RcsDescribing>,
+    limit_cycles: Option<(&RcsDescribing, Option<&[Vec<u8>]>)>,
 ) -> Result<CaseAnalysis, AnalysisError> {
     let pairs: Vec<(Config, LoopId, Vec<usize>)> = CONFIGS
         .iter()
@@ -995,8 +1034,13 @@ fn finish_case(
             });
         }
     }
-    let limit_cycles = match df {
-        Some(df) => rcs_limit_cycles(df, grid, &mut |w, lp, others| cache.loop_at(w, lp, others))?,
+    let limit_cycles = match limit_cycles {
+        Some((df, scan_flags)) => rcs_limit_cycles(
+            df,
+            grid,
+            &mut |w, lp, others| cache.loop_at(w, lp, others),
+            scan_flags,
+        )?,
         None => Vec::new(),
     };
     let frequency_points = cache.values.len();
@@ -1139,7 +1183,7 @@ mod tests {
             asked.push(w.to_bits());
             schur_loop(&p.model.loop_matrix(w), i, closed)
         };
-        rcs_limit_cycles(&df, &p.grid, &mut loop_at).unwrap();
+        rcs_limit_cycles(&df, &p.grid, &mut loop_at, None).unwrap();
         assert!(scan.iter().all(|w| asked.contains(&w.to_bits())));
 
         let values: Vec<LoopMatrix> = w.iter().map(|&w| p.model.loop_matrix(w)).collect();

@@ -12,8 +12,8 @@
 use faer::c64;
 
 use crate::describing::{
-    find_limit_cycles, find_limit_cycles_polished, find_limit_cycles_with_scan, jets_in_group,
-    log_spaced, scan_nodes, DescribingError, DfTable, JetModel, LimitCycleOptions,
+    find_limit_cycles, find_limit_cycles_polished_flagged, find_limit_cycles_with_scan,
+    jets_in_group, log_spaced, scan_nodes, DescribingError, DfTable, JetModel, LimitCycleOptions,
     LimitCycleResult, PeriodicDfOptions, PulseWidthModulator, QuadratureOptions, RcsAxis, ScanDf,
 };
 use crate::plant::Mixing;
@@ -340,21 +340,27 @@ impl LogSpline {
 
 /// [`check_loop_with_scan`] searched on `approx` (a [`LogSpline`] of the loop's L through
 /// the frequencies where it is known) and polished on the exact `l`
-/// ([`find_limit_cycles_polished`]): the same cycles and margins to the polish's precision,
+/// ([`crate::describing::find_limit_cycles_polished`]): the same cycles and margins to the polish's precision,
 /// for a few dozen exact evaluations of L instead of about a thousand.
+///
+/// `flags`, when given, are the scan's block flags of this loop
+/// ([`ScanDf::exact_flags`] of its exact L at the scan columns, e.g. from a batched loci
+/// scan); otherwise they come from the scan's bounds. The result is the same.
 pub fn check_loop_polished(
     df: &RcsDescribing,
     axis: usize,
     scan: Option<&ScanDf>,
     l: &mut dyn FnMut(f64) -> c64,
     approx: &LogSpline,
+    flags: Option<&[u8]>,
 ) -> Result<LimitCycleResult, DescribingError> {
     match (&df.tables[axis], scan) {
-        (Some(table), Some(scan)) => find_limit_cycles_polished(
+        (Some(table), Some(scan)) => find_limit_cycles_polished_flagged(
             &mut *l,
             |ln_w| approx.eval_ln(ln_w),
             |ln_a, ln_w| table.interpolate_ln(ln_a, ln_w),
             scan,
+            flags,
             &scan_options(df),
         ),
         _ => check_loop(df, axis, l),

@@ -1044,7 +1044,7 @@ pub fn analyze_case_z_with_df(
                 cut = df.below(0.95 * w_nyq)?;
                 &cut
             };
-            crate::analysis::rcs_limit_cycles(df, &grid, &mut |w, lp, others| {
+            let mut loop_at = |w: f64, lp: usize, others: &[usize]| {
                 let k = match index.get(&w.to_bits()) {
                     Some(&k) => k,
                     None => {
@@ -1054,7 +1054,8 @@ pub fn analyze_case_z_with_df(
                     }
                 };
                 schur_loop(&values[k], lp, others)
-            })?
+            };
+            crate::analysis::rcs_limit_cycles(df, &grid, &mut loop_at, None)?
         }
         None => Vec::new(),
     };

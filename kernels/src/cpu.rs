@@ -5,11 +5,13 @@ use disperse_engine::fastresp::ResponseScratch;
 use faer::{c64, Mat};
 use rayon::prelude::*;
 
-use crate::{Backend, BackendError, ResponseJob};
+use crate::{Backend, BackendError, ResponseJob, ScanJob};
 
 /// L(jω) by [`disperse_engine::fastresp::BlockResponse::eval_into`], jobs in parallel on
-/// the current rayon pool. It computes exactly what
-/// [`disperse_engine::analysis::CaseModel::loop_matrix`] computes.
+/// the current rayon pool: −K·P from the two responses, exactly what
+/// [`disperse_engine::analysis::CaseModel::loop_matrix`] computes where a delay separates
+/// plant and controller (for a delay-free loop it takes their series connection instead,
+/// equal to rounding). The loci scan by [`ScanDf::exact_flags`](disperse_engine::describing::ScanDf::exact_flags).
 #[derive(Debug, Default, Clone, Copy)]
 pub struct CpuBackend;
 
@@ -19,6 +21,9 @@ impl Backend for CpuBackend {
         jobs: &[ResponseJob<'_>],
     ) -> Result<Vec<Vec<LoopMatrix>>, BackendError> {
         Ok(jobs.par_iter().map(cpu_job).collect())
+    }
+    fn scan_flags(&self, jobs: &[ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {
+        Ok(jobs.par_iter().map(|j| j.scan.exact_flags(j.l)).collect())
     }
     fn name(&self) -> &'static str {
         "cpu"

@@ -11,6 +11,7 @@ use faer::c64;
 use crate::{Backend, BackendError, ResponseJob};
 
 const SHADER: &str = include_str!("../shaders/loop_response.wgsl");
+const SCAN_SHADER: &str = include_str!("../shaders/df_scan.wgsl");
 const WORKGROUP: u32 = 64;
 /// f64 per task of output: 7×7 complex.
 const OUT_PER_TASK: usize = 98;
@@ -63,18 +64,22 @@ pub struct GpuTimings {
     /// Device → host copies and unpacking.
     pub download: Duration,
     pub tasks: u64,
+    /// (RCS loop, block of scan rows) invocations of the loci scan.
+    pub scan_tasks: u64,
     pub dispatches: u64,
 }
 
 /// L(jω) on a wgpu adapter with f64 shaders.
 pub struct GpuBackend {
-    device: wgpu::Device,
-    queue: wgpu::Queue,
+    pub(crate) device: wgpu::Device,
+    pub(crate) queue: wgpu::Queue,
     pipeline: wgpu::ComputePipeline,
+    /// The describing-function loci scan (`shaders/df_scan.wgsl`, see `gpu_scan`).
+    pub(crate) scan_pipeline: wgpu::ComputePipeline,
     adapter: AdapterSummary,
     /// Largest storage binding, bytes.
-    max_binding: u64,
-    timings: Mutex<GpuTimings>,
+    pub(crate) max_binding: u64,
+    pub(crate) timings: Mutex<GpuTimings>,
 }
 
 impl std::fmt::Debug for GpuBackend {
@@ -145,25 +150,30 @@ impl GpuBackend {
             adapter: summary.name.clone(),
             message: e.to_string(),
         })?;
-        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("loop_response.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
-        });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("loop_response"),
-            layout: None,
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(BackendError::Device {
-                adapter: summary.name.clone(),
-                message: format!("compiling loop_response.wgsl: {e}"),
+        let compile = |name: &str, source: &str| {
+            let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(name),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
             });
-        }
+            let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(name),
+                layout: None,
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: Default::default(),
+                cache: None,
+            });
+            match pollster::block_on(scope.pop()) {
+                Some(e) => Err(BackendError::Device {
+                    adapter: summary.name.clone(),
+                    message: format!("compiling {name}: {e}"),
+                }),
+                None => Ok(pipeline),
+            }
+        };
+        let pipeline = compile("loop_response.wgsl", SHADER)?;
+        let scan_pipeline = compile("df_scan.wgsl", SCAN_SHADER)?;
         let max_binding = limits
             .max_storage_buffer_binding_size
             .min(limits.max_buffer_size);
@@ -171,6 +181,7 @@ impl GpuBackend {
             device,
             queue,
             pipeline,
+            scan_pipeline,
             adapter: summary,
             max_binding,
             timings: Mutex::new(GpuTimings::default()),
@@ -370,6 +381,9 @@ impl Backend for GpuBackend {
         acc.dispatches += t.dispatches;
         Ok(out)
     }
+    fn scan_flags(&self, jobs: &[crate::ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {
+        self.scan_flags_gpu(jobs)
+    }
     fn name(&self) -> &'static str {
         "gpu"
     }
@@ -482,10 +496,10 @@ fn check_shapes(p: &FlatResponse, k: &FlatResponse) -> Result<(), BackendError> 
     Ok(())
 }
 
-fn bytes_u32(v: &[u32]) -> Vec<u8> {
+pub(crate) fn bytes_u32(v: &[u32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-fn bytes_f64(v: &[f64]) -> Vec<u8> {
+pub(crate) fn bytes_f64(v: &[f64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }

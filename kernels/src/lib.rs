@@ -4,18 +4,26 @@
 //! The batched stage is the loop-transfer frequency response: for each case of a batch,
 //! L(jω) = −K(jω)·P(jω) (7×7, every loop open) at every frequency the case's analysis reads
 //! on a fixed list: its analysis grid and, with the describing-function check, the columns of
-//! the limit-cycle scan ([`disperse_engine::analysis::PreparedCase::response_frequencies`]). The stages before it (model build,
-//! closed-loop eigenvalues, the grid) and after it (crossover refinement, margins, the
-//! describing-function search) stay on the CPU, one case per rayon task; see
-//! `disperse_sweeps::runner` for how a sweep pipelines them.
+//! the limit-cycle scan ([`disperse_engine::analysis::PreparedCase::response_frequencies`]).
+//! The second is the describing-function loci scan: for every RCS loop of a batch, L·N at
+//! every node of the scan grid (1000 amplitudes × 64 frequencies), reduced to the blocks of
+//! the grid where the limit-cycle search can find anything
+//! ([`disperse_engine::describing::ScanDf::exact_flags`]). The stages before them (model
+//! build, closed-loop eigenvalues, the grid) and after them (crossover refinement, margins,
+//! the limit-cycle search in the flagged blocks) stay on the CPU, one case per rayon task;
+//! see `disperse_sweeps::runner` for how a sweep pipelines them.
 
 use std::fmt;
 
-use disperse_engine::analysis::LoopMatrix;
+use disperse_engine::analysis::{rcs_check_pairs, schur_loop, LoopMatrix};
+use disperse_engine::describing::ScanDf;
 use disperse_engine::fastresp::BlockResponse;
+use disperse_engine::limitcycle::{scan_values, RcsDescribing};
+use faer::c64;
 
 mod cpu;
 mod gpu;
+mod gpu_scan;
 
 pub use cpu::CpuBackend;
 pub use gpu::{AdapterSummary, GpuBackend, GpuTimings};
@@ -29,17 +37,92 @@ pub struct ResponseJob<'a> {
     pub grid: &'a [f64],
 }
 
-/// A batched evaluator of L(jω).
+/// One RCS loop of a loci scan: its describing function at the scan nodes and its
+/// loop-at-a-time L at the scan's columns.
+#[derive(Clone, Copy)]
+pub struct ScanJob<'a> {
+    pub scan: &'a ScanDf,
+    pub l: &'a [c64],
+}
+
+/// A batched evaluator of L(jω) and of the describing-function loci scan.
 pub trait Backend: Send + Sync {
     /// L(jω) of every job at every point of its grid, in order.
     fn loop_responses(
         &self,
         jobs: &[ResponseJob<'_>],
     ) -> Result<Vec<Vec<LoopMatrix>>, BackendError>;
+    /// The block flags of every job ([`ScanDf::exact_flags`]), in order.
+    fn scan_flags(&self, jobs: &[ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError>;
     /// `cpu` or `gpu`.
     fn name(&self) -> &'static str;
     /// What it runs on, for logs and the manifest (the adapter, or the thread count).
     fn device(&self) -> String;
+}
+
+/// (index in [`rcs_check_pairs`] order, L at the scan columns) of each of a case's scanned
+/// RCS loops.
+pub type ScanLoops = Vec<(usize, Vec<c64>)>;
+
+/// One case's RCS loops for the loci scan, from its L(jω) at the scan's columns (the
+/// values after the grid's, in [`PreparedCase::response_frequencies`] order): (index in
+/// [`rcs_check_pairs`] order, the loop-at-a-time L at each column) for every pair whose axis
+/// has a scan (Nz fires no jet and has none).
+///
+/// [`PreparedCase::response_frequencies`]: disperse_engine::analysis::PreparedCase::response_frequencies
+pub fn scan_loops(df: &RcsDescribing, at_scan: &[LoopMatrix]) -> ScanLoops {
+    rcs_check_pairs()
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, lp, _))| scan_values(df, lp.index()).is_some())
+        .map(|(k, (_, lp, others))| {
+            let l = at_scan
+                .iter()
+                .map(|m| schur_loop(m, lp.index(), others))
+                .collect();
+            (k, l)
+        })
+        .collect()
+}
+
+/// The loci scan of many cases' RCS loops ([`scan_loops`]) in one backend call: per case,
+/// the flags of every pair in [`rcs_check_pairs`] order (empty where the pair has no scan),
+/// for [`PreparedCase::finish_with_scan_flags`]; `None` for a case without loops.
+///
+/// [`PreparedCase::finish_with_scan_flags`]: disperse_engine::analysis::PreparedCase::finish_with_scan_flags
+pub fn case_scan_flags(
+    backend: &dyn Backend,
+    cases: &[Option<(&RcsDescribing, &ScanLoops)>],
+) -> Result<Vec<Option<Vec<Vec<u8>>>>, BackendError> {
+    let pairs = rcs_check_pairs().len();
+    let jobs: Vec<ScanJob<'_>> = cases
+        .iter()
+        .flatten()
+        .flat_map(|(df, loops)| {
+            loops.iter().map(|(k, l)| ScanJob {
+                scan: scan_values(df, rcs_check_pairs()[*k].1.index()).expect("a scan axis"),
+                l,
+            })
+        })
+        .collect();
+    let mut flags = if jobs.is_empty() {
+        Vec::new()
+    } else {
+        backend.scan_flags(&jobs)?
+    }
+    .into_iter();
+    Ok(cases
+        .iter()
+        .map(|case| {
+            case.map(|(_, loops)| {
+                let mut f = vec![Vec::new(); pairs];
+                for (k, _) in loops {
+                    f[*k] = flags.next().expect("one flag set per scan job");
+                }
+                f
+            })
+        })
+        .collect())
 }
 
 /// `--backend`.

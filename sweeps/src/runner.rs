@@ -450,9 +450,7 @@ fn analyse_batch_gpu(
     let finish = |rows: Vec<PreparedRow>,
                   responses: Vec<Vec<disperse_engine::analysis::LoopMatrix>>,
                   gpu_s: f64|
-     -> Vec<(CaseRecord, f64)> {
-        // The GPU time, shared out evenly over the cases of the sub-batch.
-        let share = gpu_s / rows.len().max(1) as f64;
+     -> Result<Vec<(CaseRecord, f64)>, RunError> {
         let mut responses = responses.into_iter();
         let inputs: Vec<_> = rows
             .into_iter()
@@ -463,13 +461,46 @@ fn analyse_batch_gpu(
                 (k, values, p, l, secs)
             })
             .collect();
-        pool.install(|| {
+        // The loci scan of every RCS loop on the GPU: each loop's L at the scan columns (the
+        // responses after the grid's, see `response_frequencies`) by Schur complements here,
+        // the scan there; the searches then visit only the blocks it flags.
+        let t0 = Instant::now();
+        // (A prepared case is not Sync: what the Schur complements read is gathered first.)
+        let scan_inputs: Vec<_> = inputs
+            .iter()
+            .map(|(_, _, p, l, _)| match (p, l) {
+                (Ok((p, Some(df))), Some(l)) => Some((p.grid.len(), df.clone(), l)),
+                _ => None,
+            })
+            .collect();
+        let scan_loops: Vec<Option<disperse_kernels::ScanLoops>> = pool.install(|| {
+            scan_inputs
+                .par_iter()
+                .map(|input| {
+                    let (grid_len, df, l) = input.as_ref()?;
+                    Some(disperse_kernels::scan_loops(df, l.get(*grid_len..)?))
+                })
+                .collect()
+        });
+        let cases: Vec<_> = scan_inputs
+            .iter()
+            .zip(&scan_loops)
+            .map(|(input, loops)| Some((&*input.as_ref()?.1, loops.as_ref()?)))
+            .collect();
+        let per_case = disperse_kernels::case_scan_flags(gpu, &cases)?;
+        // The GPU time and the scan's, shared out evenly over the cases of the sub-batch.
+        let share = (gpu_s + t0.elapsed().as_secs_f64()) / inputs.len().max(1) as f64;
+        Ok(pool.install(|| {
             inputs
                 .into_par_iter()
-                .map(|(k, values, p, l, secs)| {
+                .zip(per_case)
+                .map(|((k, values, p, l, secs), flags)| {
                     let t0 = Instant::now();
                     let outcome = p.and_then(|(p, tables)| {
-                        guarded(|| p.finish(l, tables.as_deref()).map_err(|e| e.to_string()))
+                        guarded(|| {
+                            p.finish_with_scan_flags(l, tables.as_deref(), flags)
+                                .map_err(|e| e.to_string())
+                        })
                     });
                     let record = CaseRecord {
                         case_id: k,
@@ -479,7 +510,7 @@ fn analyse_batch_gpu(
                     (record, secs + share + t0.elapsed().as_secs_f64())
                 })
                 .collect()
-        })
+        }))
     };
     let chunks: Vec<&[u64]> = ids.chunks(ids.len().div_ceil(GPU_STAGES).max(1)).collect();
     let mut out = Vec::with_capacity(ids.len());
@@ -520,13 +551,15 @@ fn analyse_batch_gpu(
             (responses, next, finished)
         });
         drop(jobs);
-        out.extend(finished.into_iter().flatten());
+        if let Some(finished) = finished {
+            out.extend(finished?);
+        }
         let (responses, gpu_s) = responses?;
         previous = Some((rows, responses, gpu_s));
         current = next;
     }
     if let Some((r, l, s)) = previous {
-        out.extend(finish(r, l, s));
+        out.extend(finish(r, l, s)?);
     }
     Ok(out)
 }

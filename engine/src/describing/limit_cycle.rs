@@ -282,10 +282,29 @@ fn cycles_of(roots: Vec<(Point, [c64; 2])>) -> Vec<LimitCycle> {
 /// `(ln a, ln ω)`, the coordinates the search works in: an interpolant in those coordinates
 /// then costs no `exp`/`ln` round trip per call.
 pub fn find_limit_cycles_polished<L, A, N>(
+    exact: L,
+    approx_ln: A,
+    df_ln: N,
+    scan_df: &ScanDf,
+    options: &LimitCycleOptions,
+) -> Result<LimitCycleResult, DescribingError>
+where
+    L: FnMut(f64) -> c64,
+    A: FnMut(f64) -> c64,
+    N: Fn(f64, f64) -> c64,
+{
+    find_limit_cycles_polished_flagged(exact, approx_ln, df_ln, scan_df, None, options)
+}
+
+/// [`find_limit_cycles_polished`] with the scan's block flags given: `flags` from
+/// [`ScanDf::exact_flags`] of this loop's exact L at the scan columns (as a batched loci scan
+/// computes them), instead of the bounds. The same result.
+pub fn find_limit_cycles_polished_flagged<L, A, N>(
     mut exact: L,
     approx_ln: A,
     df_ln: N,
     scan_df: &ScanDf,
+    flags: Option<&[u8]>,
     options: &LimitCycleOptions,
 ) -> Result<LimitCycleResult, DescribingError>
 where
@@ -303,7 +322,7 @@ where
     a.memoise = false;
     a.l_takes_ln = true;
     a.n_takes_ln = true;
-    a.scan_known(scan_df, &exact_at_nodes);
+    a.scan_known(scan_df, &exact_at_nodes, flags);
     let starts = a.newton_starts();
     let approx_roots = a.roots_from(&starts);
     let approx_gain = approx_roots
@@ -505,6 +524,145 @@ impl ScanDf {
     pub fn values(&self) -> &[c64] {
         &self.values
     }
+
+    /// Scan amplitudes (rows) and frequencies (columns).
+    pub fn shape(&self) -> (usize, usize) {
+        (self.amplitude_points, self.freq_points)
+    }
+
+    /// The scan's column frequencies.
+    pub fn freqs(&self) -> &[f64] {
+        &self.freqs
+    }
+
+    /// Blocks of rows the flags are kept for; block b covers rows
+    /// [`block_rows`](Self::block_rows)`(b)` (each block also takes the next one's first row,
+    /// which the cells and edges of its last row reach).
+    pub fn blocks(&self) -> usize {
+        block_count(self.amplitude_points)
+    }
+
+    /// Rows per block: block b starts at row b × this.
+    pub fn rows_per_block(&self) -> usize {
+        BOUND_ROWS
+    }
+
+    /// The rows of block `b` (first, last inclusive).
+    pub fn block_rows(&self, b: usize) -> (usize, usize) {
+        let na = self.amplitude_points;
+        (b * BOUND_ROWS, ((b + 1) * BOUND_ROWS).min(na - 1))
+    }
+
+    /// The exact block flags of the loop whose L at the scan columns is `l`: per (block,
+    /// column), block-major, the searches (`BLOCK_*` bits) that the block's nodes at this
+    /// column and the next may hold anything for, from the box of the node values of L·N
+    /// (those with a finite N; the real and imaginary parts over a nonzero N, as the searches
+    /// skip the nodes where N vanishes) widened by 1e-12 of its size for rounding. A subset
+    /// of what the bounds flag, and so the same search result: what a batched loci scan
+    /// computes for every node of every loop at once (`kernels/shaders/df_scan.wgsl`).
+    pub fn exact_flags(&self, l: &[c64]) -> Vec<u8> {
+        let (na, nw) = (self.amplitude_points, self.freq_points);
+        assert_eq!(l.len(), nw, "L at every scan column");
+        let blocks = self.blocks();
+        let mut flags = vec![0u8; blocks * nw];
+        for b in 0..blocks {
+            let (r0, r1) = self.block_rows(b);
+            let column = |j: usize| -> NodeBox {
+                let mut bx = NodeBox::EMPTY;
+                if j >= nw || !(l[j].re.is_finite() && l[j].im.is_finite()) {
+                    return bx;
+                }
+                for i in r0..=r1.min(na - 1) {
+                    bx.add(l[j], self.values[i * nw + j]);
+                }
+                bx
+            };
+            let mut here = column(0);
+            for j in 0..nw {
+                let next = column(j + 1);
+                flags[b * nw + j] = here.union(&next).flags();
+                here = next;
+            }
+        }
+        flags
+    }
+}
+
+/// The box of the node values g = L·N over some nodes, for [`ScanDf::exact_flags`] (and
+/// mirrored by the GPU's loci scan).
+#[derive(Debug, Clone, Copy)]
+struct NodeBox {
+    re: (f64, f64),
+    im: (f64, f64),
+    /// Range of |g|².
+    abs2: (f64, f64),
+    /// A product overflowed: the box holds everything.
+    all: bool,
+}
+
+impl NodeBox {
+    const EMPTY: NodeBox = NodeBox {
+        re: EMPTY,
+        im: EMPTY,
+        abs2: EMPTY,
+        all: false,
+    };
+
+    fn add(&mut self, l: c64, n: c64) {
+        if !(n.re.is_finite() && n.im.is_finite()) {
+            return;
+        }
+        let g = c64::new(l.re * n.re - l.im * n.im, l.re * n.im + l.im * n.re);
+        let m2 = g.re * g.re + g.im * g.im;
+        if !(g.re.is_finite() && g.im.is_finite() && m2.is_finite()) {
+            self.all = true;
+            return;
+        }
+        let grow = |(lo, hi): (f64, f64), v: f64| (lo.min(v), hi.max(v));
+        self.abs2 = grow(self.abs2, m2);
+        if n.re != 0.0 || n.im != 0.0 {
+            self.re = grow(self.re, g.re);
+            self.im = grow(self.im, g.im);
+        }
+    }
+
+    fn union(&self, o: &NodeBox) -> NodeBox {
+        let u = |(a, b): (f64, f64), (c, d): (f64, f64)| (a.min(c), b.max(d));
+        NodeBox {
+            re: u(self.re, o.re),
+            im: u(self.im, o.im),
+            abs2: u(self.abs2, o.abs2),
+            all: self.all || o.all,
+        }
+    }
+
+    fn flags(&self) -> u8 {
+        if self.all {
+            return BLOCK_STARTS | BLOCK_NEGATIVE_REAL | BLOCK_UNIT_CIRCLE;
+        }
+        // Widened by far more than the rounding of one product (a few ulp of |g|), so that
+        // the values the searches compute, on any device, lie inside.
+        const WIDEN: f64 = 1e-12;
+        let size = [self.re.0, self.re.1, self.im.0, self.im.1]
+            .iter()
+            .filter(|v| v.is_finite())
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        let by = WIDEN * size;
+        let widen = |(lo, hi): (f64, f64), by: f64| (lo - by, hi + by);
+        let (re, im) = (widen(self.re, by), widen(self.im, by));
+        let abs2 = widen(self.abs2, WIDEN * self.abs2.1.abs().min(f64::MAX));
+        let mut f = 0;
+        if meets(re, -1.0 - NEAR_ZERO, -1.0 + NEAR_ZERO) && meets(im, -NEAR_ZERO, NEAR_ZERO) {
+            f |= BLOCK_STARTS;
+        }
+        if meets(im, 0.0, 0.0) {
+            f |= BLOCK_NEGATIVE_REAL;
+        }
+        if meets(abs2, 1.0, 1.0) {
+            f |= BLOCK_UNIT_CIRCLE;
+        }
+        f
+    }
 }
 
 fn block_count(amplitude_points: usize) -> usize {
@@ -590,9 +748,11 @@ fn meets((a, b): (f64, f64), lo: f64, hi: f64) -> bool {
 
 /// Which searches a block of the scan may hold anything for: Newton starts, crossings of
 /// the curve `L·N` negative real (gain margin), crossings of `|L·N| = 1` (phase margin).
-const BLOCK_STARTS: u8 = 1;
-const BLOCK_NEGATIVE_REAL: u8 = 2;
-const BLOCK_UNIT_CIRCLE: u8 = 4;
+/// [`ScanDf::exact_flags`] and the GPU's loci scan (`kernels/shaders/df_scan.wgsl`) set the
+/// same bits.
+pub const BLOCK_STARTS: u8 = 1;
+pub const BLOCK_NEGATIVE_REAL: u8 = 2;
+pub const BLOCK_UNIT_CIRCLE: u8 = 4;
 
 /// `L·N` on the scan grid: L at the scan columns, N from a [`ScanDf`], and per (block,
 /// column) what the block's cells and edges towards the next column may hold.
@@ -604,9 +764,24 @@ struct Grid<'s> {
 }
 
 impl<'s> Grid<'s> {
-    fn new(df: &'s ScanDf, l: Vec<c64>) -> Grid<'s> {
+    /// The grid, with the block flags `given` (from [`ScanDf::exact_flags`] or a batched
+    /// loci scan of the same L) or computed from the bounds.
+    fn new(df: &'s ScanDf, l: Vec<c64>, given: Option<&[u8]>) -> Grid<'s> {
         let (na, nw) = (df.amplitude_points, df.freq_points);
         let blocks = block_count(na);
+        if let Some(flags) = given.filter(|_| df.cull) {
+            assert_eq!(
+                flags.len(),
+                blocks * nw,
+                "one flag set per block and column"
+            );
+            return Grid {
+                df,
+                l,
+                blocks,
+                flags: flags.to_vec(),
+            };
+        }
         let mut flags = vec![if df.cull { 0 } else { u8::MAX }; blocks * nw];
         // What a cell or an edge from column j to column j + 1 may hold, given bounds of
         // L·N over the rows in question at both columns.
@@ -1005,12 +1180,12 @@ where
 
     /// L at the scan columns, and the grid of `L·N` with N from `scan_df`.
     fn scan(&mut self, scan_df: &'o ScanDf) {
-        self.scan_known(scan_df, &[]);
+        self.scan_known(scan_df, &[], None);
     }
 
     /// [`scan`](Self::scan), with L taken from `known` (`(ω bits, L)` by column) where
     /// its frequency is the column's.
-    fn scan_known(&mut self, scan_df: &'o ScanDf, known: &[(u64, c64)]) {
+    fn scan_known(&mut self, scan_df: &'o ScanDf, known: &[(u64, c64)], flags: Option<&[u8]>) {
         let nw = self.options.freq_points;
         // A node's frequency depends on its column only.
         let l_values: Vec<c64> = (0..nw)
@@ -1022,7 +1197,7 @@ where
                 }
             })
             .collect();
-        self.grid = Some(Grid::new(scan_df, l_values));
+        self.grid = Some(Grid::new(scan_df, l_values, flags));
     }
 
     /// The nodes whose cell, node and edges may hold anything for `flag`, block by block.
@@ -1776,6 +1951,53 @@ mod tests {
         assert!(
             searched > 5 && searched < 40,
             "{searched} of 48 predicted a cycle"
+        );
+    }
+
+    #[test]
+    fn exact_flags_are_within_the_bounds_and_give_the_same_result() {
+        // The loci scan's exact flags (what the GPU computes) flag no block the bounds leave
+        // out, and the polished search with them equals the search with the bounds and a
+        // visit of every node.
+        let dz = DeadZoneRelay::new(1.0, 0.1).unwrap();
+        let amps = log_spaced(1e-3, 10.0, 60).unwrap();
+        let freqs = log_spaced(0.1, 100.0, 12).unwrap();
+        let lagging = DfTable::tabulate(amps, freqs, |a, w| {
+            Ok(describing_function(&dz, a) * c64::from_polar(1.0, -0.3 * (1.0 + w).ln()))
+        })
+        .unwrap();
+        let o = opts();
+        let (a, w) = scan_nodes(&o).unwrap();
+        let scan = ScanDf::new(lagging.interpolate_grid(&a, &w), &o).unwrap();
+        let every = scan.clone().visiting_every_node();
+        let (mut flagged, mut bounded_flagged) = (0, 0);
+        for k in [1e-6, 0.05, 1.0, 4.0, 11.0, 40.0, 300.0, 1e9] {
+            for delay in [0.0, 0.05, 0.7] {
+                let l = |w: f64| type1(k)(w) * c64::from_polar(1.0, -w * delay);
+                let lw: Vec<c64> = scan.freqs().iter().map(|&w| l(w)).collect();
+                let exact = scan.exact_flags(&lw);
+                let bounds = Grid::new(&scan, lw.clone(), None).flags;
+                assert!(
+                    exact.iter().zip(&bounds).all(|(e, b)| e & !b == 0),
+                    "K = {k}"
+                );
+                flagged += exact.iter().filter(|&&f| f != 0).count();
+                bounded_flagged += bounds.iter().filter(|&&f| f != 0).count();
+                let n = |ln_a: f64, ln_w: f64| lagging.interpolate(ln_a.exp(), ln_w.exp());
+                let approx = |ln_w: f64| l(ln_w.exp());
+                let with_exact =
+                    find_limit_cycles_polished_flagged(l, approx, n, &scan, Some(&exact), &o)
+                        .unwrap();
+                let with_bounds = find_limit_cycles_polished(l, approx, n, &scan, &o).unwrap();
+                let reference = find_limit_cycles_polished(l, approx, n, &every, &o).unwrap();
+                assert_eq!(with_exact, with_bounds, "K = {k}, delay {delay}");
+                assert_eq!(with_exact, reference, "K = {k}, delay {delay}");
+            }
+        }
+        // The exact flags are the tighter, and not empty.
+        assert!(
+            flagged > 0 && flagged < bounded_flagged,
+            "{flagged} vs {bounded_flagged}"
         );
     }
 

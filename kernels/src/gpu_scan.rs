@@ -1,0 +1,244 @@
+//! The describing-function loci scan on the GPU (`shaders/df_scan.wgsl`): the block flags
+//! of [`ScanDf::exact_flags`] for a batch of RCS loops, every node of every scan grid.
+
+use std::time::Instant;
+
+use disperse_engine::describing::ScanDf;
+use faer::c64;
+
+use crate::gpu::{bytes_f64, bytes_u32, GpuBackend};
+use crate::{BackendError, ScanJob};
+
+const WORKGROUP: u32 = 64;
+
+/// Whether L·N can be formed without overflow for every node: the shader has no test for
+/// infinity, so a job that might overflow is flagged everywhere instead (as conservative as
+/// the engine's bounds).
+fn tame(l: &[c64], scan: &ScanDf) -> bool {
+    let big_l = l
+        .iter()
+        .filter(|z| z.re.is_finite() && z.im.is_finite())
+        .fold(0.0f64, |m, z| m.max(z.re.abs() + z.im.abs()));
+    let big_n = scan
+        .values()
+        .iter()
+        .filter(|z| z.re.is_finite() && z.im.is_finite())
+        .fold(0.0f64, |m, z| m.max(z.re.abs() + z.im.abs()));
+    big_l * big_n < 1e140
+}
+
+impl GpuBackend {
+    /// [`ScanDf::exact_flags`] of every job, on the GPU.
+    pub(crate) fn scan_flags_gpu(
+        &self,
+        jobs: &[ScanJob<'_>],
+    ) -> Result<Vec<Vec<u8>>, BackendError> {
+        use wgpu::util::DeviceExt;
+        if jobs.is_empty() {
+            return Ok(Vec::new());
+        }
+        let t0 = Instant::now();
+        let scan0 = jobs[0].scan;
+        let (na, nw) = scan0.shape();
+        let blocks = scan0.blocks();
+        let rows = scan0.rows_per_block();
+        for job in jobs {
+            if job.scan.shape() != (na, nw) || job.l.len() != nw {
+                return Err(BackendError::Execution(format!(
+                    "loci scan jobs of different shapes: {:?} with {} columns of L, and {:?}",
+                    job.scan.shape(),
+                    job.l.len(),
+                    (na, nw)
+                )));
+            }
+        }
+        // Distinct tables once each.
+        let mut tables: Vec<&ScanDf> = Vec::new();
+        let mut nvals: Vec<f64> = Vec::new();
+        let mut nkind: Vec<u32> = Vec::new();
+        let mut packed_jobs: Vec<u32> = Vec::with_capacity(3 * jobs.len());
+        let mut lvals: Vec<f64> = Vec::with_capacity(2 * nw * jobs.len());
+        let mut lkind: Vec<u32> = Vec::with_capacity(nw * jobs.len());
+        for job in jobs {
+            let t = match tables.iter().position(|t| std::ptr::eq(*t, job.scan)) {
+                Some(t) => t,
+                None => {
+                    tables.push(job.scan);
+                    for n in job.scan.values() {
+                        let finite = n.re.is_finite() && n.im.is_finite();
+                        let (re, im) = if finite { (n.re, n.im) } else { (0.0, 0.0) };
+                        nvals.push(re);
+                        nvals.push(im);
+                        nkind.push(match (finite, re != 0.0 || im != 0.0) {
+                            (false, _) => 0,
+                            (true, false) => 1,
+                            (true, true) => 2,
+                        });
+                    }
+                    tables.len() - 1
+                }
+            };
+            packed_jobs.push((t * na * nw) as u32);
+            packed_jobs.push(lkind.len() as u32);
+            packed_jobs.push(u32::from(!tame(job.l, job.scan)));
+            for z in job.l {
+                let finite = z.re.is_finite() && z.im.is_finite();
+                lvals.push(if finite { z.re } else { 0.0 });
+                lvals.push(if finite { z.im } else { 0.0 });
+                lkind.push(u32::from(finite));
+            }
+        }
+        let words = nw.div_ceil(4);
+        let ntasks = jobs.len() * blocks;
+        let per_dispatch = (self.max_binding / (words as u64 * 4))
+            .min(65_535 * u64::from(WORKGROUP))
+            .min(ntasks as u64) as usize;
+        for (what, bytes) in [("N values", nvals.len() * 8), ("L values", lvals.len() * 8)] {
+            if bytes as u64 > self.max_binding {
+                return Err(BackendError::TooLarge(format!(
+                    "loci scan {what}: {bytes} bytes, the adapter binds at most {}",
+                    self.max_binding
+                )));
+            }
+        }
+        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
+        let init = |label: &str, contents: &[u8]| {
+            self.device
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some(label),
+                    contents,
+                    usage: storage,
+                })
+        };
+        let b_nvals = init("scan nvals", &bytes_f64(&nvals));
+        let b_nkind = init("scan nkind", &bytes_u32(&nkind));
+        let b_jobs = init("scan jobs", &bytes_u32(&packed_jobs));
+        let b_lvals = init("scan lvals", &bytes_f64(&lvals));
+        let b_lkind = init("scan lkind", &bytes_u32(&lkind));
+        let out_size = (per_dispatch * words * 4) as u64;
+        let out = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("scan out"),
+            size: out_size,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let readback = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("scan readback"),
+            size: out_size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let params = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("scan params"),
+            size: 32,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let layout = self.scan_pipeline.get_bind_group_layout(0);
+        let entries: Vec<wgpu::BindGroupEntry<'_>> = [
+            &b_nvals, &b_nkind, &b_jobs, &b_lvals, &b_lkind, &out, &params,
+        ]
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupEntry {
+            binding: i as u32,
+            resource: b.as_entire_binding(),
+        })
+        .collect();
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("df_scan"),
+            layout: &layout,
+            entries: &entries,
+        });
+        let mut timings = crate::GpuTimings {
+            upload: t0.elapsed(),
+            ..Default::default()
+        };
+
+        let mut words_out = vec![0u32; ntasks * words];
+        let mut task0 = 0usize;
+        while task0 < ntasks {
+            let n = per_dispatch.min(ntasks - task0);
+            let t1 = Instant::now();
+            let p = [
+                task0 as u32,
+                n as u32,
+                blocks as u32,
+                rows as u32,
+                na as u32,
+                nw as u32,
+                words as u32,
+                0,
+            ];
+            self.queue.write_buffer(&params, 0, &bytes_u32(&p));
+            let mut enc = self
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("df_scan"),
+                    timestamp_writes: None,
+                });
+                pass.set_pipeline(&self.scan_pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups((n as u32).div_ceil(WORKGROUP), 1, 1);
+            }
+            let bytes = (n * words * 4) as u64;
+            enc.copy_buffer_to_buffer(&out, 0, &readback, 0, bytes);
+            let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+            self.queue.submit([enc.finish()]);
+            if let Some(e) = pollster::block_on(scope.pop()) {
+                return Err(BackendError::Execution(e.to_string()));
+            }
+            let slice = readback.slice(0..bytes);
+            let (tx, rx) = std::sync::mpsc::channel();
+            slice.map_async(wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
+            self.device
+                .poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| BackendError::Execution(e.to_string()))?;
+            timings.kernels += t1.elapsed();
+            let t2 = Instant::now();
+            rx.recv()
+                .map_err(|e| BackendError::Execution(e.to_string()))?
+                .map_err(|e| BackendError::Execution(format!("reading scan flags back: {e}")))?;
+            {
+                let view = slice.get_mapped_range().map_err(|e| {
+                    BackendError::Execution(format!("reading scan flags back: {e}"))
+                })?;
+                let dst = &mut words_out[task0 * words..(task0 + n) * words];
+                for (d, c) in dst.iter_mut().zip(view.chunks_exact(4)) {
+                    *d = u32::from_le_bytes(c.try_into().expect("4 bytes"));
+                }
+            }
+            readback.unmap();
+            timings.download += t2.elapsed();
+            timings.dispatches += 1;
+            task0 += n;
+        }
+        // Per job: flags per (block, column), block-major, as `exact_flags` lays them out.
+        let t3 = Instant::now();
+        let flags = (0..jobs.len())
+            .map(|job| {
+                let mut f = vec![0u8; blocks * nw];
+                for b in 0..blocks {
+                    let w = &words_out[(job * blocks + b) * words..(job * blocks + b + 1) * words];
+                    for j in 0..nw {
+                        f[b * nw + j] = (w[j / 4] >> (8 * (j % 4))) as u8;
+                    }
+                }
+                f
+            })
+            .collect();
+        timings.download += t3.elapsed();
+        timings.tasks += ntasks as u64;
+        let mut acc = self.timings.lock().unwrap_or_else(|e| e.into_inner());
+        acc.upload += timings.upload;
+        acc.kernels += timings.kernels;
+        acc.download += timings.download;
+        acc.dispatches += timings.dispatches;
+        acc.scan_tasks += timings.tasks;
+        Ok(flags)
+    }
+}

@@ -1,0 +1,156 @@
+//! The describing-function loci scan on both backends: the GPU's block flags equal the
+//! engine's [`ScanDf::exact_flags`] bit for bit, on synthetic scans built to take every
+//! path (a dead zone where N vanishes, non-finite N and L, two tables in one batch, a last
+//! block shorter than the others) and on the nominal Shuttle's RCS loops, where the
+//! limit-cycle results with the GPU's flags equal the analysis's own.
+//!
+//! Runs on any adapter with f64 shaders (Mesa lavapipe in CI); without one the test fails and
+//! says what to install.
+
+use disperse_engine::analysis::{prepare_case, rcs_check_pairs, schur_loop, AnalysisOptions};
+use disperse_engine::describing::{
+    scan_nodes, LimitCycleOptions, ScanDf, BLOCK_NEGATIVE_REAL, BLOCK_STARTS, BLOCK_UNIT_CIRCLE,
+};
+use disperse_engine::plant::PlantOptions;
+use disperse_kernels::{Backend, CpuBackend, GpuBackend, ScanJob};
+use faer::c64;
+
+fn gpu() -> GpuBackend {
+    GpuBackend::new(true).unwrap_or_else(|e| {
+        panic!(
+            "the GPU backend's tests need an adapter with f64 shaders ({e}); on a machine \
+             without a GPU install Mesa's software Vulkan: apt-get install mesa-vulkan-drivers \
+             libvulkan1"
+        )
+    })
+}
+
+/// A scan of 75 amplitudes (five blocks, the last of 10 rows) × 12 frequencies of a dead-zone
+/// relay (N = 0 below the dead band) with a frequency-dependent lag, one node's N not finite.
+fn synthetic_scan(lag: f64) -> ScanDf {
+    let mut o = LimitCycleOptions::new((1e-2, 10.0), (0.1, 30.0));
+    o.amplitude_points = 75;
+    o.freq_points = 12;
+    let (amps, freqs) = scan_nodes(&o).unwrap();
+    let mut values = Vec::new();
+    for (i, &a) in amps.iter().enumerate() {
+        for (j, &w) in freqs.iter().enumerate() {
+            let n = if a <= 0.1 {
+                0.0
+            } else {
+                let r = 0.1 / a;
+                (4.0 / (std::f64::consts::PI * a)) * (1.0 - r * r).sqrt()
+            };
+            let v = c64::from_polar(n, -lag * (1.0 + w).ln());
+            values.push(if (i, j) == (40, 5) {
+                c64::new(f64::NAN, 0.0)
+            } else {
+                v
+            });
+        }
+    }
+    ScanDf::new(values, &o).unwrap()
+}
+
+#[test]
+fn gpu_loci_scan_equals_the_exact_flags() {
+    let scans = [synthetic_scan(0.0), synthetic_scan(0.4)];
+    let freqs: Vec<f64> = scans[0].freqs().to_vec();
+    // Type-1 loops K·e^{−jωτ}/(jω(jω + 1)) across gains that put −1/N inside, at and outside
+    // the scan, one with L infinite at a column.
+    let mut loops: Vec<Vec<c64>> = Vec::new();
+    for k in [0.01, 0.3, 1.0, 3.0, 10.0, 100.0] {
+        for tau in [0.0, 0.2] {
+            loops.push(
+                freqs
+                    .iter()
+                    .map(|&w| {
+                        let s = c64::new(0.0, w);
+                        c64::from_polar(k, -w * tau) / (s * (s + 1.0))
+                    })
+                    .collect(),
+            );
+        }
+    }
+    loops[3][7] = c64::new(f64::INFINITY, 0.0);
+    let jobs: Vec<ScanJob<'_>> = loops
+        .iter()
+        .enumerate()
+        .map(|(i, l)| ScanJob {
+            scan: &scans[i % 2],
+            l,
+        })
+        .collect();
+    let on_gpu = gpu().scan_flags(&jobs).unwrap();
+    let on_cpu = CpuBackend.scan_flags(&jobs).unwrap();
+    let mut seen = 0u8;
+    for (i, (g, c)) in on_gpu.iter().zip(&on_cpu).enumerate() {
+        assert_eq!(
+            g,
+            &jobs[i].scan.exact_flags(jobs[i].l),
+            "job {i}: CPU backend"
+        );
+        assert_eq!(g, c, "job {i}");
+        seen |= g.iter().fold(0, |a, &f| a | f);
+        assert!(g.contains(&0), "job {i}: every block flagged");
+    }
+    // Every kind of flag was set somewhere.
+    assert_eq!(seen, BLOCK_STARTS | BLOCK_NEGATIVE_REAL | BLOCK_UNIT_CIRCLE);
+}
+
+#[test]
+fn shuttle_limit_cycle_check_with_gpu_flags_equals_the_analysis() {
+    let (_, v) = disperse_engine::vehicle::builtin("shuttle-entry").unwrap();
+    let d = disperse_engine::control::design(&v).unwrap();
+    let mix = disperse_engine::plant::mixing(&v).unwrap();
+    let df =
+        disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
+    let opts = AnalysisOptions {
+        plant: Some(PlantOptions::rigid(
+            v.options.rate_axes,
+            v.options.turn_coordination,
+        )),
+        flex_filters: false,
+        ..AnalysisOptions::default()
+    };
+    let p = prepare_case(&v, &d, &opts).unwrap();
+    let w = disperse_engine::limitcycle::scan_frequencies(&df).unwrap();
+    let l: Vec<_> = w.iter().map(|&w| p.model.loop_matrix(w)).collect();
+    let pairs = rcs_check_pairs();
+    let loops: Vec<(usize, Vec<c64>)> = pairs
+        .iter()
+        .enumerate()
+        .map(|(k, (_, lp, others))| {
+            (
+                k,
+                l.iter()
+                    .map(|l| schur_loop(l, lp.index(), others))
+                    .collect(),
+            )
+        })
+        .collect();
+    let jobs: Vec<(usize, ScanJob<'_>)> = loops
+        .iter()
+        .filter_map(|(k, lw)| {
+            let axis = pairs[*k].1.index();
+            disperse_engine::limitcycle::scan_values(&df, axis)
+                .map(|scan| (*k, ScanJob { scan, l: lw }))
+        })
+        .collect();
+    // Roll, pitch and yaw in both configurations; Nz fires no jet and has no scan.
+    assert_eq!(jobs.len(), 6);
+    let scan_jobs: Vec<ScanJob<'_>> = jobs.iter().map(|j| j.1).collect();
+    let flags = gpu().scan_flags(&scan_jobs).unwrap();
+    let mut per_pair = vec![Vec::new(); pairs.len()];
+    for ((k, job), f) in jobs.iter().zip(flags) {
+        assert_eq!(f, job.scan.exact_flags(job.l), "pair {k}");
+        per_pair[*k] = f;
+    }
+    let with_gpu = prepare_case(&v, &d, &opts)
+        .unwrap()
+        .finish_with_scan_flags(None, Some(&df), Some(per_pair))
+        .unwrap();
+    let own = p.finish(None, Some(&df)).unwrap();
+    assert_eq!(with_gpu.limit_cycles.len(), 8);
+    assert_eq!(with_gpu, own);
+}
