@@ -6,7 +6,6 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use disperse_engine::analysis::{analyze_case, analyze_case_with_df, AnalysisOptions};
 use disperse_engine::control::design;
-use disperse_engine::plant::PlantOptions;
 use disperse_engine::vehicle::builtin;
 use std::hint::black_box;
 
@@ -14,14 +13,7 @@ fn analysis(c: &mut Criterion) {
     let (_, v) = builtin("shuttle-entry").unwrap();
     let d = design(&v).unwrap();
     let full = AnalysisOptions::default();
-    let rigid = AnalysisOptions {
-        plant: Some(PlantOptions::rigid(
-            v.options.rate_axes,
-            v.options.turn_coordination,
-        )),
-        flex_filters: false,
-        ..AnalysisOptions::default()
-    };
+    let rigid = AnalysisOptions::rigid(&v);
     let mix = disperse_engine::plant::mixing(&v).unwrap();
     let df =
         disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();

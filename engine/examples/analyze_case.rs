@@ -2,7 +2,6 @@
 //! `analyze_case [rigid|full] N [df]` (`df`: with the describing-function check, tables
 //! built once before the loop).
 use disperse_engine::analysis::{analyze_case_with_df, AnalysisOptions};
-use disperse_engine::plant::PlantOptions;
 
 fn main() {
     let (_, v) = disperse_engine::vehicle::builtin("shuttle-entry").unwrap();
@@ -12,14 +11,7 @@ fn main() {
     let n: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(3);
     let with_df = args.next().as_deref() == Some("df");
     let opts = if rigid {
-        AnalysisOptions {
-            plant: Some(PlantOptions::rigid(
-                v.options.rate_axes,
-                v.options.turn_coordination,
-            )),
-            flex_filters: false,
-            ..AnalysisOptions::default()
-        }
+        AnalysisOptions::rigid(&v)
     } else {
         AnalysisOptions::default()
     };

@@ -19,14 +19,7 @@ fn main() {
     let rigid = args.next().as_deref() == Some("rigid");
     let n: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(200);
     let opts = if rigid {
-        AnalysisOptions {
-            plant: Some(disperse_engine::plant::PlantOptions::rigid(
-                v.options.rate_axes,
-                v.options.turn_coordination,
-            )),
-            flex_filters: false,
-            ..AnalysisOptions::default()
-        }
+        AnalysisOptions::rigid(&v)
     } else {
         AnalysisOptions::default()
     };

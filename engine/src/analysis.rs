@@ -56,6 +56,22 @@ impl Default for AnalysisOptions {
     }
 }
 
+impl AnalysisOptions {
+    /// The rigid-body analysis of `v`: its rigid plant (no flex modes, actuator or sensor
+    /// dynamics; the vehicle's rate axes and turn coordination) without the controller's flex
+    /// filters, otherwise the defaults.
+    pub fn rigid(v: &Vehicle) -> AnalysisOptions {
+        AnalysisOptions {
+            plant: Some(PlantOptions::rigid(
+                v.options.rate_axes,
+                v.options.turn_coordination,
+            )),
+            flex_filters: false,
+            ..AnalysisOptions::default()
+        }
+    }
+}
+
 /// Closed-loop eigenvalue summary of one configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EigenSummary {
@@ -1130,14 +1146,7 @@ mod tests {
         // backend evaluates, across the analysis range.
         let (_, v) = crate::vehicle::builtin("shuttle-entry").unwrap();
         let d = crate::control::design(&v).unwrap();
-        let opts = AnalysisOptions {
-            plant: Some(PlantOptions::rigid(
-                v.options.rate_axes,
-                v.options.turn_coordination,
-            )),
-            flex_filters: false,
-            ..AnalysisOptions::default()
-        };
+        let opts = AnalysisOptions::rigid(&v);
         let model = CaseModel::new(&v, &d, &opts).unwrap();
         assert!(model.series_resp.is_some());
         let mut worst = 0.0f64;
@@ -1162,14 +1171,7 @@ mod tests {
         // and values supplied there give the same analysis as evaluating everything here.
         let (_, v) = crate::vehicle::builtin("shuttle-entry").unwrap();
         let d = crate::control::design(&v).unwrap();
-        let opts = AnalysisOptions {
-            plant: Some(PlantOptions::rigid(
-                v.options.rate_axes,
-                v.options.turn_coordination,
-            )),
-            flex_filters: false,
-            ..AnalysisOptions::default()
-        };
+        let opts = AnalysisOptions::rigid(&v);
         let mix = crate::plant::mixing(&v).unwrap();
         let df = crate::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
         let p = prepare_case(&v, &d, &opts).unwrap();

@@ -8,7 +8,7 @@ use disperse_engine::analysis::{analyze_case, loop_at_a_time, AnalysisOptions, C
 use disperse_engine::control::{
     controller_ss, design, design_models, open_loop_ss, Config, LoopId, CONFIGS,
 };
-use disperse_engine::plant::{DelayModel, PlantOptions};
+use disperse_engine::plant::DelayModel;
 use disperse_engine::vehicle::{builtin, Vehicle};
 use faer::Mat;
 use serde_json::json;
@@ -123,14 +123,7 @@ fn assert_rcs_and_blended_stable(a: &disperse_engine::analysis::CaseAnalysis) {
 fn nominal_rigid_shuttle_against_the_source() {
     let v = shuttle();
     let d = design(&v).unwrap();
-    let opts = AnalysisOptions {
-        plant: Some(PlantOptions::rigid(
-            v.options.rate_axes,
-            v.options.turn_coordination,
-        )),
-        flex_filters: false,
-        ..AnalysisOptions::default()
-    };
+    let opts = AnalysisOptions::rigid(&v);
     let a = analyze_case(&v, &d, &opts).unwrap();
     let pm = margins_of(&a, Config::AeroOnly, LoopId::PitchAero)
         .pm_deg

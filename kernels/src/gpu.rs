@@ -275,7 +275,6 @@ impl GpuBackend {
         let mut task0 = 0usize;
         while task0 < ntasks {
             let n = per_dispatch.min(ntasks - task0);
-            let t1 = Instant::now();
             let p = [
                 ntasks as u32,
                 group.scratch_len,
@@ -287,54 +286,91 @@ impl GpuBackend {
                 0,
             ];
             self.queue.write_buffer(&params, 0, &bytes_u32(&p));
-            let mut enc = self
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-            {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("loop_response"),
-                    timestamp_writes: None,
-                });
-                pass.set_pipeline(&self.pipeline);
-                pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups((n as u32).div_ceil(WORKGROUP), 1, 1);
-            }
             let bytes = (n * OUT_PER_TASK * 8) as u64;
-            enc.copy_buffer_to_buffer(&out, 0, &readback, 0, bytes);
-            let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-            self.queue.submit([enc.finish()]);
-            if let Some(e) = pollster::block_on(scope.pop()) {
-                return Err(BackendError::Execution(e.to_string()));
-            }
-            let slice = readback.slice(0..bytes);
-            let (tx, rx) = std::sync::mpsc::channel();
-            slice.map_async(wgpu::MapMode::Read, move |r| {
-                let _ = tx.send(r);
-            });
-            self.device
-                .poll(wgpu::PollType::wait_indefinitely())
-                .map_err(|e| BackendError::Execution(e.to_string()))?;
-            t.kernels += t1.elapsed();
-            let t2 = Instant::now();
-            rx.recv()
-                .map_err(|e| BackendError::Execution(e.to_string()))?
-                .map_err(|e| BackendError::Execution(format!("reading results back: {e}")))?;
-            {
-                let view = slice
-                    .get_mapped_range()
-                    .map_err(|e| BackendError::Execution(format!("reading results back: {e}")))?;
-                let dst = &mut result[task0 * OUT_PER_TASK..(task0 + n) * OUT_PER_TASK];
+            let dispatch = Dispatch {
+                pipeline: &self.pipeline,
+                bind: &bind,
+                workgroups: (n as u32).div_ceil(WORKGROUP),
+                out: &out,
+                readback: &readback,
+                bytes,
+            };
+            let dst = &mut result[task0 * OUT_PER_TASK..(task0 + n) * OUT_PER_TASK];
+            self.run_dispatch(&dispatch, t, |view| {
                 for (d, c) in dst.iter_mut().zip(view.chunks_exact(8)) {
                     *d = f64::from_le_bytes(c.try_into().expect("8 bytes"));
                 }
-            }
-            readback.unmap();
-            t.download += t2.elapsed();
-            t.dispatches += 1;
+            })?;
             task0 += n;
         }
         t.tasks += ntasks as u64;
         Ok(result)
+    }
+}
+
+/// One dispatch of a compute pipeline whose results are read back.
+pub(crate) struct Dispatch<'a> {
+    pub pipeline: &'a wgpu::ComputePipeline,
+    pub bind: &'a wgpu::BindGroup,
+    pub workgroups: u32,
+    /// The storage buffer the shader writes, and the mappable buffer it is copied to.
+    pub out: &'a wgpu::Buffer,
+    pub readback: &'a wgpu::Buffer,
+    /// Bytes of `out` to read back.
+    pub bytes: u64,
+}
+
+impl GpuBackend {
+    /// Runs `d`, waits for it, and hands the bytes read back to `read`; the time until the
+    /// results are on the host counts as kernels, reading them as download.
+    pub(crate) fn run_dispatch(
+        &self,
+        d: &Dispatch<'_>,
+        t: &mut GpuTimings,
+        read: impl FnOnce(&[u8]),
+    ) -> Result<(), BackendError> {
+        let t1 = Instant::now();
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: None,
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(d.pipeline);
+            pass.set_bind_group(0, d.bind, &[]);
+            pass.dispatch_workgroups(d.workgroups, 1, 1);
+        }
+        enc.copy_buffer_to_buffer(d.out, 0, d.readback, 0, d.bytes);
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        self.queue.submit([enc.finish()]);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(BackendError::Execution(e.to_string()));
+        }
+        let slice = d.readback.slice(0..d.bytes);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| BackendError::Execution(e.to_string()))?;
+        t.kernels += t1.elapsed();
+        let t2 = Instant::now();
+        rx.recv()
+            .map_err(|e| BackendError::Execution(e.to_string()))?
+            .map_err(|e| BackendError::Execution(format!("reading results back: {e}")))?;
+        {
+            let view = slice
+                .get_mapped_range()
+                .map_err(|e| BackendError::Execution(format!("reading results back: {e}")))?;
+            read(&view);
+        }
+        d.readback.unmap();
+        t.download += t2.elapsed();
+        t.dispatches += 1;
+        Ok(())
     }
 }
 

@@ -6,7 +6,7 @@ use std::time::Instant;
 use disperse_engine::describing::ScanDf;
 use faer::c64;
 
-use crate::gpu::{bytes_f64, bytes_u32, GpuBackend};
+use crate::gpu::{bytes_f64, bytes_u32, Dispatch, GpuBackend};
 use crate::{BackendError, ScanJob};
 
 const WORKGROUP: u32 = 64;
@@ -159,7 +159,6 @@ impl GpuBackend {
         let mut task0 = 0usize;
         while task0 < ntasks {
             let n = per_dispatch.min(ntasks - task0);
-            let t1 = Instant::now();
             let p = [
                 task0 as u32,
                 n as u32,
@@ -171,50 +170,20 @@ impl GpuBackend {
                 0,
             ];
             self.queue.write_buffer(&params, 0, &bytes_u32(&p));
-            let mut enc = self
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-            {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("df_scan"),
-                    timestamp_writes: None,
-                });
-                pass.set_pipeline(&self.scan_pipeline);
-                pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups((n as u32).div_ceil(WORKGROUP), 1, 1);
-            }
-            let bytes = (n * words * 4) as u64;
-            enc.copy_buffer_to_buffer(&out, 0, &readback, 0, bytes);
-            let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-            self.queue.submit([enc.finish()]);
-            if let Some(e) = pollster::block_on(scope.pop()) {
-                return Err(BackendError::Execution(e.to_string()));
-            }
-            let slice = readback.slice(0..bytes);
-            let (tx, rx) = std::sync::mpsc::channel();
-            slice.map_async(wgpu::MapMode::Read, move |r| {
-                let _ = tx.send(r);
-            });
-            self.device
-                .poll(wgpu::PollType::wait_indefinitely())
-                .map_err(|e| BackendError::Execution(e.to_string()))?;
-            timings.kernels += t1.elapsed();
-            let t2 = Instant::now();
-            rx.recv()
-                .map_err(|e| BackendError::Execution(e.to_string()))?
-                .map_err(|e| BackendError::Execution(format!("reading scan flags back: {e}")))?;
-            {
-                let view = slice.get_mapped_range().map_err(|e| {
-                    BackendError::Execution(format!("reading scan flags back: {e}"))
-                })?;
-                let dst = &mut words_out[task0 * words..(task0 + n) * words];
+            let dispatch = Dispatch {
+                pipeline: &self.scan_pipeline,
+                bind: &bind,
+                workgroups: (n as u32).div_ceil(WORKGROUP),
+                out: &out,
+                readback: &readback,
+                bytes: (n * words * 4) as u64,
+            };
+            let dst = &mut words_out[task0 * words..(task0 + n) * words];
+            self.run_dispatch(&dispatch, &mut timings, |view| {
                 for (d, c) in dst.iter_mut().zip(view.chunks_exact(4)) {
                     *d = u32::from_le_bytes(c.try_into().expect("4 bytes"));
                 }
-            }
-            readback.unmap();
-            timings.download += t2.elapsed();
-            timings.dispatches += 1;
+            })?;
             task0 += n;
         }
         // Per job: flags per (block, column), block-major, as `exact_flags` lays them out.

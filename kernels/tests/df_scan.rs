@@ -11,19 +11,11 @@ use disperse_engine::analysis::{prepare_case, rcs_check_pairs, schur_loop, Analy
 use disperse_engine::describing::{
     scan_nodes, LimitCycleOptions, ScanDf, BLOCK_NEGATIVE_REAL, BLOCK_STARTS, BLOCK_UNIT_CIRCLE,
 };
-use disperse_engine::plant::PlantOptions;
-use disperse_kernels::{Backend, CpuBackend, GpuBackend, ScanJob};
-use faer::c64;
+use disperse_kernels::{Backend, CpuBackend, ScanJob};
 
-fn gpu() -> GpuBackend {
-    GpuBackend::new(true).unwrap_or_else(|e| {
-        panic!(
-            "the GPU backend's tests need an adapter with f64 shaders ({e}); on a machine \
-             without a GPU install Mesa's software Vulkan: apt-get install mesa-vulkan-drivers \
-             libvulkan1"
-        )
-    })
-}
+mod common;
+use common::gpu;
+use faer::c64;
 
 /// A scan of 75 amplitudes (five blocks, the last of 10 rows) × 12 frequencies of a dead-zone
 /// relay (N = 0 below the dead band) with a frequency-dependent lag, one node's N not finite.
@@ -105,14 +97,7 @@ fn shuttle_limit_cycle_check_with_gpu_flags_equals_the_analysis() {
     let mix = disperse_engine::plant::mixing(&v).unwrap();
     let df =
         disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
-    let opts = AnalysisOptions {
-        plant: Some(PlantOptions::rigid(
-            v.options.rate_axes,
-            v.options.turn_coordination,
-        )),
-        flex_filters: false,
-        ..AnalysisOptions::default()
-    };
+    let opts = AnalysisOptions::rigid(&v);
     let p = prepare_case(&v, &d, &opts).unwrap();
     let w = disperse_engine::limitcycle::scan_frequencies(&df).unwrap();
     let l: Vec<_> = w.iter().map(|&w| p.model.loop_matrix(w)).collect();

@@ -9,7 +9,10 @@
 
 use disperse_engine::analysis::LoopMatrix;
 use disperse_engine::fastresp::BlockResponse;
-use disperse_kernels::{Backend, CpuBackend, GpuBackend, ResponseJob};
+use disperse_kernels::{Backend, CpuBackend, ResponseJob};
+
+mod common;
+use common::gpu;
 use faer::{c64, Mat};
 
 const ZETA: f64 = 0.005;
@@ -137,16 +140,6 @@ fn worst_relative(values: &[LoopMatrix], grid: &[f64]) -> f64 {
         }
     }
     worst
-}
-
-fn gpu() -> GpuBackend {
-    GpuBackend::new(true).unwrap_or_else(|e| {
-        panic!(
-            "the GPU backend's tests need an adapter with f64 shaders ({e}); on a machine \
-             without a GPU install Mesa's software Vulkan: apt-get install mesa-vulkan-drivers \
-             libvulkan1"
-        )
-    })
 }
 
 #[test]

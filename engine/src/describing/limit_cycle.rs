@@ -1917,19 +1917,21 @@ mod tests {
     /// visiting every node must give exactly the same result. Loops with and without cycles,
     /// real and complex DFs, a dead zone (N = 0 rows), delays that wind L round the origin,
     /// and L so large or small that the products leave the unit circle everywhere.
-    #[test]
-    fn bounded_scan_equals_a_visit_of_every_node() {
+    /// A dead-zone relay's N tabulated over 60 amplitudes and 12 frequencies, with a phase
+    /// lag of `lag`·ln(1 + ω).
+    fn dead_zone_table(lag: f64) -> DfTable {
         let dz = DeadZoneRelay::new(1.0, 0.1).unwrap();
         let amps = log_spaced(1e-3, 10.0, 60).unwrap();
         let freqs = log_spaced(0.1, 100.0, 12).unwrap();
-        let real = DfTable::tabulate(amps.clone(), freqs.clone(), |a, _| {
-            Ok(describing_function(&dz, a))
+        DfTable::tabulate(amps, freqs, |a, w| {
+            Ok(describing_function(&dz, a) * c64::from_polar(1.0, -lag * (1.0 + w).ln()))
         })
-        .unwrap();
-        let lagging = DfTable::tabulate(amps, freqs, |a, w| {
-            Ok(describing_function(&dz, a) * c64::from_polar(1.0, -0.3 * (1.0 + w).ln()))
-        })
-        .unwrap();
+        .unwrap()
+    }
+
+    #[test]
+    fn bounded_scan_equals_a_visit_of_every_node() {
+        let (real, lagging) = (dead_zone_table(0.0), dead_zone_table(0.3));
         let o = opts();
         let (a, w) = scan_nodes(&o).unwrap();
         let mut searched = 0;
@@ -1959,13 +1961,7 @@ mod tests {
         // The loci scan's exact flags (what the GPU computes) flag no block the bounds leave
         // out, and the polished search with them equals the search with the bounds and a
         // visit of every node.
-        let dz = DeadZoneRelay::new(1.0, 0.1).unwrap();
-        let amps = log_spaced(1e-3, 10.0, 60).unwrap();
-        let freqs = log_spaced(0.1, 100.0, 12).unwrap();
-        let lagging = DfTable::tabulate(amps, freqs, |a, w| {
-            Ok(describing_function(&dz, a) * c64::from_polar(1.0, -0.3 * (1.0 + w).ln()))
-        })
-        .unwrap();
+        let lagging = dead_zone_table(0.3);
         let o = opts();
         let (a, w) = scan_nodes(&o).unwrap();
         let scan = ScanDf::new(lagging.interpolate_grid(&a, &w), &o).unwrap();
