@@ -28,11 +28,36 @@ fn tame(l: &[c64], scan: &ScanDf) -> bool {
 }
 
 impl GpuBackend {
-    /// [`ScanDf::exact_flags`] of every job, on the GPU.
+    /// [`ScanDf::exact_flags`] of every job, on the GPU: in groups of consecutive jobs whose
+    /// distinct tables fit one binding (a sweep that varies the jet logic gives its cases
+    /// tables of their own, 1 MB each on the Shuttle).
     pub(crate) fn scan_flags_gpu(
         &self,
         jobs: &[ScanJob<'_>],
     ) -> Result<Vec<Vec<u8>>, BackendError> {
+        let bytes = |t: &[&ScanDf]| t.iter().map(|t| t.values().len() as u64 * 16).sum::<u64>();
+        let mut out = Vec::with_capacity(jobs.len());
+        let mut start = 0;
+        while start < jobs.len() {
+            let mut tables: Vec<&ScanDf> = Vec::new();
+            let mut end = start;
+            while end < jobs.len() {
+                if !tables.iter().any(|t| std::ptr::eq(*t, jobs[end].scan)) {
+                    tables.push(jobs[end].scan);
+                    if end > start && bytes(&tables) > self.max_binding {
+                        break;
+                    }
+                }
+                end += 1;
+            }
+            out.extend(self.scan_group(&jobs[start..end])?);
+            start = end;
+        }
+        Ok(out)
+    }
+
+    /// [`Self::scan_flags_gpu`] of one group.
+    fn scan_group(&self, jobs: &[ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {
         use wgpu::util::DeviceExt;
         if jobs.is_empty() {
             return Ok(Vec::new());
@@ -209,5 +234,56 @@ impl GpuBackend {
         acc.dispatches += timings.dispatches;
         acc.scan_tasks += timings.tasks;
         Ok(flags)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use disperse_engine::describing::{scan_nodes, LimitCycleOptions};
+
+    /// A relay's scan over 40 × 8 nodes, scaled by `gain`.
+    fn scan(gain: f64) -> ScanDf {
+        let mut o = LimitCycleOptions::new((1e-2, 10.0), (0.1, 30.0));
+        o.amplitude_points = 40;
+        o.freq_points = 8;
+        let (amps, freqs) = scan_nodes(&o).unwrap();
+        let values = amps
+            .iter()
+            .flat_map(|&a| {
+                let n = gain * 4.0 / (std::f64::consts::PI * a);
+                freqs.iter().map(move |_| c64::new(n, 0.0))
+            })
+            .collect();
+        ScanDf::new(values, &o).unwrap()
+    }
+
+    #[test]
+    fn tables_beyond_one_binding_are_scanned_in_groups() {
+        let mut gpu = GpuBackend::new(true).unwrap_or_else(|e| {
+            panic!("the GPU backend's tests need an adapter with f64 shaders ({e})")
+        });
+        let scans: Vec<ScanDf> = (1..=5).map(|k| scan(k as f64)).collect();
+        let l: Vec<c64> = scans[0]
+            .freqs()
+            .iter()
+            .map(|&w| {
+                let s = c64::new(0.0, w);
+                c64::new(3.0, 0.0) / (s * (s + 1.0))
+            })
+            .collect();
+        let jobs: Vec<ScanJob<'_>> = scans
+            .iter()
+            .chain(&scans)
+            .map(|scan| ScanJob { scan, l: &l })
+            .collect();
+        // Room for two tables per binding: the ten jobs over five tables take several groups.
+        gpu.max_binding = 2 * 40 * 8 * 16 + 8;
+        let flags = gpu.scan_flags_gpu(&jobs).unwrap();
+        assert!(gpu.take_timings().dispatches >= 3);
+        for (f, job) in flags.iter().zip(&jobs) {
+            assert_eq!(f, &job.scan.exact_flags(job.l));
+        }
+        assert!(flags.iter().any(|f| f.iter().any(|&b| b != 0)));
     }
 }
