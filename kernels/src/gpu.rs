@@ -199,7 +199,6 @@ impl GpuBackend {
 
     /// Runs one group of cases whose inputs fit in single bindings.
     fn run_group(&self, group: &Packed, t: &mut GpuTimings) -> Result<Vec<f64>, BackendError> {
-        use wgpu::util::DeviceExt;
         let ntasks = group.task_case.len();
         let scratch_bytes = group.scratch_len as u64 * 8;
         let per_dispatch = (self.max_binding / scratch_bytes.max(1))
@@ -214,61 +213,26 @@ impl GpuBackend {
             )));
         }
         let t0 = Instant::now();
-        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
-        let init = |label: &str, contents: &[u8]| {
-            self.device
-                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some(label),
-                    contents,
-                    usage: storage,
-                })
-        };
-        let ints = init("ints", &bytes_u32(&group.ints));
-        let reals = init("reals", &bytes_f64(&group.reals));
-        let cases = init("cases", &bytes_u32(&group.cases));
-        let task_case = init("task_case", &bytes_u32(&group.task_case));
-        let taskf = init("taskf", &bytes_f64(&group.taskf));
-        let out_size = (per_dispatch * OUT_PER_TASK * 8) as u64;
-        let out = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("out"),
-            size: out_size,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
-        });
-        let readback = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("readback"),
-            size: out_size,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let ints = self.storage_buffer("ints", &bytes_u32(&group.ints));
+        let reals = self.storage_buffer("reals", &bytes_f64(&group.reals));
+        let cases = self.storage_buffer("cases", &bytes_u32(&group.cases));
+        let task_case = self.storage_buffer("task_case", &bytes_u32(&group.task_case));
+        let taskf = self.storage_buffer("taskf", &bytes_f64(&group.taskf));
+        let (out, readback) = self.result_buffers("out", (per_dispatch * OUT_PER_TASK * 8) as u64);
         let scratch = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("scratch"),
             size: (per_dispatch as u64 * scratch_bytes).max(8),
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
-        let params = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("params"),
-            size: 32,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let layout = self.pipeline.get_bind_group_layout(0);
-        let entries: Vec<wgpu::BindGroupEntry<'_>> = [
-            &ints, &reals, &cases, &task_case, &taskf, &out, &scratch, &params,
-        ]
-        .iter()
-        .enumerate()
-        .map(|(i, b)| wgpu::BindGroupEntry {
-            binding: i as u32,
-            resource: b.as_entire_binding(),
-        })
-        .collect();
-        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("loop_response"),
-            layout: &layout,
-            entries: &entries,
-        });
+        let params = self.params_buffer("params");
+        let bind = self.bind_in_order(
+            &self.pipeline,
+            "loop_response",
+            &[
+                &ints, &reals, &cases, &task_case, &taskf, &out, &scratch, &params,
+            ],
+        );
         t.upload += t0.elapsed();
 
         let mut result = vec![0.0f64; ntasks * OUT_PER_TASK];
@@ -321,6 +285,72 @@ pub(crate) struct Dispatch<'a> {
 }
 
 impl GpuBackend {
+    /// A storage buffer holding `contents`.
+    pub(crate) fn storage_buffer(&self, label: &str, contents: &[u8]) -> wgpu::Buffer {
+        use wgpu::util::DeviceExt;
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            })
+    }
+
+    /// The storage buffer a shader writes its results to and the mappable one they are copied
+    /// to, `size` bytes each.
+    pub(crate) fn result_buffers(&self, label: &str, size: u64) -> (wgpu::Buffer, wgpu::Buffer) {
+        let buffer = |label: String, usage| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(&label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        };
+        (
+            buffer(
+                label.to_owned(),
+                wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            ),
+            buffer(
+                format!("{label} readback"),
+                wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            ),
+        )
+    }
+
+    /// The 32-byte uniform buffer of a shader's parameters (eight u32).
+    pub(crate) fn params_buffer(&self, label: &str) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: 32,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// The bind group of `pipeline` with `buffers` at bindings 0, 1, 2, … in order.
+    pub(crate) fn bind_in_order(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        label: &str,
+        buffers: &[&wgpu::Buffer],
+    ) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(label),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        })
+    }
+
     /// Runs `d`, waits for it, and hands the bytes read back to `read`; the time until the
     /// results are on the host counts as kernels, reading them as download.
     pub(crate) fn run_dispatch(

@@ -58,7 +58,6 @@ impl GpuBackend {
 
     /// [`Self::scan_flags_gpu`] of one group.
     fn scan_group(&self, jobs: &[ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {
-        use wgpu::util::DeviceExt;
         if jobs.is_empty() {
             return Ok(Vec::new());
         }
@@ -126,55 +125,20 @@ impl GpuBackend {
                 )));
             }
         }
-        let storage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
-        let init = |label: &str, contents: &[u8]| {
-            self.device
-                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some(label),
-                    contents,
-                    usage: storage,
-                })
-        };
-        let b_nvals = init("scan nvals", &bytes_f64(&nvals));
-        let b_nkind = init("scan nkind", &bytes_u32(&nkind));
-        let b_jobs = init("scan jobs", &bytes_u32(&packed_jobs));
-        let b_lvals = init("scan lvals", &bytes_f64(&lvals));
-        let b_lkind = init("scan lkind", &bytes_u32(&lkind));
-        let out_size = (per_dispatch * words * 4) as u64;
-        let out = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("scan out"),
-            size: out_size,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
-        });
-        let readback = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("scan readback"),
-            size: out_size,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let params = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("scan params"),
-            size: 32,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let layout = self.scan_pipeline.get_bind_group_layout(0);
-        let entries: Vec<wgpu::BindGroupEntry<'_>> = [
-            &b_nvals, &b_nkind, &b_jobs, &b_lvals, &b_lkind, &out, &params,
-        ]
-        .iter()
-        .enumerate()
-        .map(|(i, b)| wgpu::BindGroupEntry {
-            binding: i as u32,
-            resource: b.as_entire_binding(),
-        })
-        .collect();
-        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("df_scan"),
-            layout: &layout,
-            entries: &entries,
-        });
+        let b_nvals = self.storage_buffer("scan nvals", &bytes_f64(&nvals));
+        let b_nkind = self.storage_buffer("scan nkind", &bytes_u32(&nkind));
+        let b_jobs = self.storage_buffer("scan jobs", &bytes_u32(&packed_jobs));
+        let b_lvals = self.storage_buffer("scan lvals", &bytes_f64(&lvals));
+        let b_lkind = self.storage_buffer("scan lkind", &bytes_u32(&lkind));
+        let (out, readback) = self.result_buffers("scan out", (per_dispatch * words * 4) as u64);
+        let params = self.params_buffer("scan params");
+        let bind = self.bind_in_order(
+            &self.scan_pipeline,
+            "df_scan",
+            &[
+                &b_nvals, &b_nkind, &b_jobs, &b_lvals, &b_lkind, &out, &params,
+            ],
+        );
         let mut timings = crate::GpuTimings {
             upload: t0.elapsed(),
             ..Default::default()
