@@ -125,7 +125,7 @@ fn fresh_run_on(
     }
 }
 
-/// One measured sweep: cases/s, CPU use, the Parquet share of wall time.
+/// One measured sweep: cases/s, CPU use, the Parquet writer's share of CPU and wall time.
 fn measure(
     model: Model,
     domain: TimeDomain,
@@ -204,6 +204,9 @@ fn measure(
         "wall_s": wall,
         "cases_per_s": rate,
         "cpu_percent": 100.0 * (cpu1 - cpu0) / wall,
+        // The writer overlaps the analysis: its CPU time is what writing takes from it; its
+        // busy time also counts waits on fsync and for a core.
+        "parquet_cpu_percent": 100.0 * report.write_cpu_s / (wall * threads as f64),
         "parquet_write_percent": 100.0 * report.write_s / wall,
         "bytes_per_case": bytes as f64 / report.computed.max(1) as f64,
         "baseline_single_thread_ms_per_case": 1e3 * single_s,
@@ -331,7 +334,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
 /// One line for a CPU-path measurement.
 fn print_cpu(r: &serde_json::Value) {
     println!(
-        "{:<5} {} {:>6} cases  {:>8.1} cases/s on {} threads ({:.0} % CPU)  baseline {:.2} ms/case single-threaded → ideal {:.1} cases/s, efficiency {:.0} %  Parquet {:.1} % of wall, {:.0} bytes/case",
+        "{:<5} {} {:>6} cases  {:>8.1} cases/s on {} threads ({:.0} % CPU)  baseline {:.2} ms/case single-threaded → ideal {:.1} cases/s, efficiency {:.0} %  Parquet {:.1} % of CPU (writer busy {:.1} % of wall), {:.0} bytes/case",
         r["model"].as_str().unwrap(),
         r["domain"].as_str().unwrap(),
         r["cases"],
@@ -341,6 +344,7 @@ fn print_cpu(r: &serde_json::Value) {
         r["baseline_single_thread_ms_per_case"].as_f64().unwrap(),
         r["baseline_ideal_cases_per_s"].as_f64().unwrap(),
         100.0 * r["parallel_efficiency"].as_f64().unwrap(),
+        r["parquet_cpu_percent"].as_f64().unwrap(),
         r["parquet_write_percent"].as_f64().unwrap(),
         r["bytes_per_case"].as_f64().unwrap(),
     );

@@ -227,11 +227,12 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
     }
     let m = &report.manifest;
     eprintln!(
-        "disperse: {} cases computed in {:.1} s ({:.1} cases/s on {} threads, Parquet writing {:.1} % of wall time); {} of {} done in {}",
+        "disperse: {} cases computed in {:.1} s ({:.1} cases/s on {} threads; Parquet writing took {:.1} % of the CPU time, its thread was busy {:.1} % of the wall time); {} of {} done in {}",
         report.computed,
         report.wall_s,
         report.computed as f64 / report.wall_s.max(1e-9),
         m.backend.threads,
+        100.0 * report.write_cpu_s / (report.wall_s * m.backend.threads as f64).max(1e-9),
         100.0 * report.write_s / report.wall_s.max(1e-9),
         m.cases_done,
         m.cases_planned,

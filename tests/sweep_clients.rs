@@ -97,6 +97,14 @@ fn pyarrow_and_duckdb_read_what_disperse_reports() {
             .sum();
         assert_eq!(t["rows"].as_u64().unwrap(), listed, "{table} rows");
         assert_eq!(t["distinct_cases"], 6, "{table}: every case present");
+        // Every column chunk is zstd with min/max statistics (what readers prune row groups
+        // by); only the string columns are dictionary-encoded (`results::writer_properties`).
+        for c in t["chunks"].as_array().unwrap() {
+            let what = format!("{table}.{}", c["column"]);
+            assert_eq!(c["compression"], "ZSTD", "{what}");
+            assert_eq!(c["min_max"], true, "{what}: no statistics");
+            assert_eq!(c["dictionary"], c["type"] == "BYTE_ARRAY", "{what}: {c}");
+        }
     }
     assert_eq!(seen["tables"]["margins"]["rows"], 6 * 14);
     assert_eq!(seen["tables"]["limit_cycles"]["rows"], 6 * 8);

@@ -98,8 +98,12 @@ pub struct Timings {
     pub wall_s: f64,
     /// Thread-seconds spent analysing cases.
     pub analysis_s: f64,
-    /// Seconds spent building and writing Parquet (on the writer thread).
+    /// Seconds spent building and writing Parquet (on the writer thread, overlapped with
+    /// the analysis of the next batch; its waits on fsync and for a free core included).
     pub write_s: f64,
+    /// CPU seconds of that writing: what it takes from the analysis.
+    #[serde(default)]
+    pub write_cpu_s: f64,
     /// Number of processes that worked on the run.
     pub sessions: u64,
 }

@@ -239,7 +239,25 @@ pub struct RunReport {
     /// This process's wall time and writer time, seconds.
     pub wall_s: f64,
     pub write_s: f64,
+    /// CPU seconds of the writer thread.
+    pub write_cpu_s: f64,
     pub analysis_s: f64,
+}
+
+/// CPU seconds of the calling thread (0 where the platform has no thread clock).
+fn thread_cpu_s() -> f64 {
+    #[cfg(unix)]
+    {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: `ts` is a valid timespec to write to; the clock id is a constant.
+        if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } == 0 {
+            return ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9;
+        }
+    }
+    0.0
 }
 
 fn now_unix() -> u64 {
@@ -719,7 +737,8 @@ fn write_part(
     rows: usize,
     recorded: &HashMap<String, String>,
 ) -> io::Result<manifest::PartFile> {
-    let sha = results::sha256_hex(bytes);
+    let part = results::part_file(rel, bytes, rows);
+    let sha = &part.sha256;
     let path = out.join(rel);
     let differs = |what: &str, other: &str| {
         io::Error::new(
@@ -733,18 +752,18 @@ fn write_part(
         )
     };
     match recorded.get(rel) {
-        Some(want) if *want != sha => return Err(differs("but the manifest recorded", want)),
+        Some(want) if want != sha => return Err(differs("but the manifest recorded", want)),
         Some(_) => {}
         None => {
             if let Ok((_, existing)) = results::hash_file(&path) {
-                if existing != sha {
+                if existing != *sha {
                     return Err(differs("but the file there has", &existing));
                 }
-                return Ok(results::part_file(rel, bytes, rows));
+                return Ok(part);
             }
         }
     }
-    results::write_part_bytes(storage, out, rel, bytes, rows)
+    results::write_part_bytes(storage, out, part, bytes)
 }
 
 fn remove_stale_temporaries(out: &Path, shard: Shard) -> io::Result<()> {
@@ -875,7 +894,7 @@ pub fn run(
     let writer_failed = AtomicBool::new(false);
     let session_wall = started;
     let result = std::thread::scope(|scope| {
-        let writer = scope.spawn(|| -> Result<(Manifest, f64, u64), io::Error> {
+        let writer = scope.spawn(|| -> Result<(Manifest, f64, f64, u64), io::Error> {
             let mut m = m;
             let mut write_s = 0.0;
             let mut computed = 0u64;
@@ -886,8 +905,10 @@ pub fn run(
                 writer_failed.store(true, Ordering::SeqCst);
                 same_directory(&out, identity).err().unwrap_or(e)
             };
+            let mut write_cpu_s = 0.0;
             for (b, records, analysis_s) in rx {
                 let t0 = Instant::now();
+                let cpu0 = thread_cpu_s();
                 let written = (|| -> io::Result<Vec<manifest::PartFile>> {
                     same_directory(&out, identity)?;
                     let mut files = Vec::with_capacity(results::TABLES.len());
@@ -939,9 +960,12 @@ pub fn run(
                 let dt = t1.elapsed().as_secs_f64();
                 write_s += dt;
                 m.timings.write_s += dt;
+                let cpu = thread_cpu_s() - cpu0;
+                write_cpu_s += cpu;
+                m.timings.write_cpu_s += cpu;
                 progress.advance(records.len() as u64, failed);
             }
-            Ok((m, write_s, computed))
+            Ok((m, write_s, write_cpu_s, computed))
         });
 
         let mut analysis_total = 0.0;
@@ -984,7 +1008,7 @@ pub fn run(
         let joined = writer.join().expect("writer thread does not panic");
         joined.map(|w| (w, analysis_total, backend_error))
     });
-    let ((mut m, write_s, computed), analysis_s, backend_error) = result?;
+    let ((mut m, write_s, write_cpu_s, computed), analysis_s, backend_error) = result?;
     if let Some(e) = backend_error {
         // What the writer finished stays listed; the manifest says where the run stopped.
         m.status = "interrupted".to_owned();
@@ -1010,6 +1034,7 @@ pub fn run(
         lock_taken_over: lock.taken_over.clone(),
         wall_s: session_wall.elapsed().as_secs_f64(),
         write_s,
+        write_cpu_s,
         analysis_s,
     })
 }

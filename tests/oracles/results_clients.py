@@ -11,6 +11,7 @@ import sys
 
 import duckdb
 import pyarrow.dataset as ds
+import pyarrow.parquet as pq
 
 
 def num(x):
@@ -19,6 +20,28 @@ def num(x):
     if isinstance(x, float) and math.isinf(x):
         return "inf" if x > 0 else "-inf"
     return x
+
+
+def column_chunks(files):
+    """How each column chunk of the parts is stored: compression, whether it carries min/max
+    statistics (where the column has a non-null value), and whether it is dictionary-encoded."""
+    chunks = []
+    for path in files:
+        meta = pq.ParquetFile(path).metadata
+        for g in range(meta.num_row_groups):
+            rg = meta.row_group(g)
+            for c in range(rg.num_columns):
+                col = rg.column(c)
+                st = col.statistics
+                nulls_only = st is not None and st.null_count == rg.num_rows
+                chunks.append({
+                    "column": col.path_in_schema,
+                    "type": str(col.physical_type),
+                    "compression": col.compression,
+                    "min_max": bool(nulls_only or (st is not None and st.has_min_max)),
+                    "dictionary": any("DICTIONARY" in e for e in col.encodings),
+                })
+    return chunks
 
 
 def main():
@@ -33,6 +56,7 @@ def main():
             "types": [str(f.type) for f in d.schema],
             "rows": t.num_rows,
             "distinct_cases": len(set(t.column("case_id").to_pylist())),
+            "chunks": column_chunks(d.files),
         }
     con = duckdb.connect()
     m = f"read_parquet('{root}/margins/*.parquet')"
