@@ -12,8 +12,8 @@
 use faer::c64;
 
 use crate::describing::{
-    find_limit_cycles, find_limit_cycles_polished_flagged, find_limit_cycles_with_scan,
-    jets_in_group, log_spaced, scan_nodes, DescribingError, DfTable, JetModel, LimitCycleOptions,
+    find_limit_cycles, find_limit_cycles_polished, find_limit_cycles_with_scan, jets_in_group,
+    log_spaced, scan_nodes, DescribingError, DfTable, JetModel, LimitCycleOptions,
     LimitCycleResult, PeriodicDfOptions, PulseWidthModulator, QuadratureOptions, RcsAxis, ScanDf,
 };
 use crate::plant::Mixing;
@@ -355,7 +355,7 @@ pub fn check_loop_polished(
     flags: Option<&[u8]>,
 ) -> Result<LimitCycleResult, DescribingError> {
     match (&df.tables[axis], scan) {
-        (Some(table), Some(scan)) => find_limit_cycles_polished_flagged(
+        (Some(table), Some(scan)) => find_limit_cycles_polished(
             &mut *l,
             |ln_w| approx.eval_ln(ln_w),
             |ln_a, ln_w| table.interpolate_ln(ln_a, ln_w),

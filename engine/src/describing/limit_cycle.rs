@@ -281,25 +281,11 @@ fn cycles_of(roots: Vec<(Point, [c64; 2])>) -> Vec<LimitCycle> {
 /// Unlike `exact` (called with ω), `approx_ln` is called with `ln ω` and `df_ln` with
 /// `(ln a, ln ω)`, the coordinates the search works in: an interpolant in those coordinates
 /// then costs no `exp`/`ln` round trip per call.
+///
+/// `flags`, where given, are the scan's block flags from [`ScanDf::exact_flags`] of this
+/// loop's exact L at the scan columns (as a batched loci scan computes them), used instead of
+/// the bounds: the same result.
 pub fn find_limit_cycles_polished<L, A, N>(
-    exact: L,
-    approx_ln: A,
-    df_ln: N,
-    scan_df: &ScanDf,
-    options: &LimitCycleOptions,
-) -> Result<LimitCycleResult, DescribingError>
-where
-    L: FnMut(f64) -> c64,
-    A: FnMut(f64) -> c64,
-    N: Fn(f64, f64) -> c64,
-{
-    find_limit_cycles_polished_flagged(exact, approx_ln, df_ln, scan_df, None, options)
-}
-
-/// [`find_limit_cycles_polished`] with the scan's block flags given: `flags` from
-/// [`ScanDf::exact_flags`] of this loop's exact L at the scan columns (as a batched loci scan
-/// computes them), instead of the bounds. The same result.
-pub fn find_limit_cycles_polished_flagged<L, A, N>(
     mut exact: L,
     approx_ln: A,
     df_ln: N,
@@ -1982,10 +1968,10 @@ mod tests {
                 let n = |ln_a: f64, ln_w: f64| lagging.interpolate(ln_a.exp(), ln_w.exp());
                 let approx = |ln_w: f64| l(ln_w.exp());
                 let with_exact =
-                    find_limit_cycles_polished_flagged(l, approx, n, &scan, Some(&exact), &o)
-                        .unwrap();
-                let with_bounds = find_limit_cycles_polished(l, approx, n, &scan, &o).unwrap();
-                let reference = find_limit_cycles_polished(l, approx, n, &every, &o).unwrap();
+                    find_limit_cycles_polished(l, approx, n, &scan, Some(&exact), &o).unwrap();
+                let with_bounds =
+                    find_limit_cycles_polished(l, approx, n, &scan, None, &o).unwrap();
+                let reference = find_limit_cycles_polished(l, approx, n, &every, None, &o).unwrap();
                 assert_eq!(with_exact, with_bounds, "K = {k}, delay {delay}");
                 assert_eq!(with_exact, reference, "K = {k}, delay {delay}");
             }

@@ -78,9 +78,9 @@ pub use jets::{
     REAR_GROUP_COUNT,
 };
 pub use limit_cycle::{
-    find_limit_cycles, find_limit_cycles_polished, find_limit_cycles_polished_flagged,
-    find_limit_cycles_with_scan, scan_nodes, LimitCycle, LimitCycleOptions, LimitCycleResult,
-    ScanDf, BLOCK_NEGATIVE_REAL, BLOCK_STARTS, BLOCK_UNIT_CIRCLE,
+    find_limit_cycles, find_limit_cycles_polished, find_limit_cycles_with_scan, scan_nodes,
+    LimitCycle, LimitCycleOptions, LimitCycleResult, ScanDf, BLOCK_NEGATIVE_REAL, BLOCK_STARTS,
+    BLOCK_UNIT_CIRCLE,
 };
 pub use nonlinearity::{
     DeadZoneRelay, HysteresisRelay, MultiLevelRelay, Quantizer, Relay, Saturation,
