@@ -69,6 +69,18 @@ pub struct GpuTimings {
     pub dispatches: u64,
 }
 
+impl std::ops::AddAssign for GpuTimings {
+    fn add_assign(&mut self, t: GpuTimings) {
+        self.pack += t.pack;
+        self.upload += t.upload;
+        self.kernels += t.kernels;
+        self.download += t.download;
+        self.tasks += t.tasks;
+        self.scan_tasks += t.scan_tasks;
+        self.dispatches += t.dispatches;
+    }
+}
+
 /// L(jω) on a wgpu adapter with f64 shaders.
 pub struct GpuBackend {
     pub(crate) device: wgpu::Device,
@@ -195,6 +207,11 @@ impl GpuBackend {
     /// The time split accumulated since the last call, reset.
     pub fn take_timings(&self) -> GpuTimings {
         std::mem::take(&mut *self.timings.lock().unwrap_or_else(|e| e.into_inner()))
+    }
+
+    /// Adds one call's time split to the accumulated one.
+    pub(crate) fn record(&self, t: GpuTimings) {
+        *self.timings.lock().unwrap_or_else(|e| e.into_inner()) += t;
     }
 
     /// Runs one group of cases whose inputs fit in single bindings.
@@ -438,13 +455,7 @@ impl Backend for GpuBackend {
             t.download += t2.elapsed();
             start += group.ncases;
         }
-        let mut acc = self.timings.lock().unwrap_or_else(|e| e.into_inner());
-        acc.pack += t.pack;
-        acc.upload += t.upload;
-        acc.kernels += t.kernels;
-        acc.download += t.download;
-        acc.tasks += t.tasks;
-        acc.dispatches += t.dispatches;
+        self.record(t);
         Ok(out)
     }
     fn scan_flags(&self, jobs: &[crate::ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {

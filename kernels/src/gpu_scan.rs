@@ -190,13 +190,8 @@ impl GpuBackend {
             })
             .collect();
         timings.download += t3.elapsed();
-        timings.tasks += ntasks as u64;
-        let mut acc = self.timings.lock().unwrap_or_else(|e| e.into_inner());
-        acc.upload += timings.upload;
-        acc.kernels += timings.kernels;
-        acc.download += timings.download;
-        acc.dispatches += timings.dispatches;
-        acc.scan_tasks += timings.tasks;
+        timings.scan_tasks += ntasks as u64;
+        self.record(timings);
         Ok(flags)
     }
 }
