@@ -111,8 +111,9 @@ struct AnalyzeArgs {
     /// Skip the describing-function limit-cycle check of the RCS loops.
     #[arg(long)]
     no_df: bool,
-    /// Analysis grid density (points per decade, before resonance clustering).
-    #[arg(long, default_value_t = 60)]
+    /// Analysis grid density (log points per decade, before resonance clustering and the
+    /// uniform spacing where the delays turn the phase fast).
+    #[arg(long, default_value_t = disperse_engine::analysis::AnalysisOptions::default().per_decade)]
     per_decade: usize,
     #[command(flatten)]
     z: zdomain::DomainArgs,

@@ -31,6 +31,8 @@ use crate::vehicle::Vehicle;
 pub struct AnalysisOptions {
     pub w_min_rad_s: f64,
     pub w_max_rad_s: f64,
+    /// Density of the log part of the grid (see [`analysis_grid`]). The default, 30, finds the
+    /// same crossovers as 240 on the Shuttle's dispersed cases (`engine/tests/grid_density.rs`).
     pub per_decade: usize,
     /// Delay form for the margins: exact e^{−sτ} (default) or the Padé states of the model.
     pub margin_delays: DelayModel,
@@ -47,7 +49,7 @@ impl Default for AnalysisOptions {
         AnalysisOptions {
             w_min_rad_s: 1e-3,
             w_max_rad_s: 10f64.powf(2.5),
-            per_decade: 60,
+            per_decade: 30,
             margin_delays: DelayModel::Exact,
             flex_filters: true,
             plant: None,
@@ -939,6 +941,17 @@ pub(crate) fn rcs_limit_cycles(
     Ok(rows)
 }
 
+/// A bound on the delay around any loop of the continuous analysis: the longest sensor
+/// delay where the plant has sensor dynamics (exact or as Padé states), none otherwise.
+pub(crate) fn loop_delay_bound_s(v: &Vehicle, opts: &AnalysisOptions) -> f64 {
+    let sensors = opts.plant.as_ref().map_or(v.options.sensors, |p| p.sensors);
+    if sensors {
+        v.sensors.max_delay_s()
+    } else {
+        0.0
+    }
+}
+
 /// The stages of [`analyze_case_with_df`] before any frequency response.
 pub fn prepare_case(
     v: &Vehicle,
@@ -973,6 +986,7 @@ pub fn prepare_case(
         opts.w_min_rad_s,
         opts.w_max_rad_s,
         opts.per_decade,
+        loop_delay_bound_s(v, opts),
         &merge_resonances(resonances),
     );
     let flex_lo = v

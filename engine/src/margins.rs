@@ -1282,37 +1282,81 @@ fn summarise(
     }
 }
 
-/// A log-spaced grid from `w_min` to `w_max` (both included) with `per_decade` points per
-/// decade, merged with points clustered around every lightly damped pole or zero.
+/// Largest phase, in radians, that the loop's delays may add between neighbouring points of
+/// [`analysis_grid`]. A delay τ turns the phase by ω·τ per unit of ln ω, so above
+/// `ω = DELAY_PHASE_STEP_RAD / (τ·h)` (h the log grid's step in ln ω) a log grid would let the
+/// locus wind by more than this between points and a pair of phase crossings could pass
+/// unseen; there the grid is spaced uniformly in ω instead, at `DELAY_PHASE_STEP_RAD / τ`.
+/// 0.3 rad (17°) is what 60 points per decade give at 200 rad/s with τ = 0.04 s, where
+/// coarser log grids were seen to miss phase crossovers of the Shuttle's RCS loops.
+pub const DELAY_PHASE_STEP_RAD: f64 = 0.3;
+
+/// A grid from `w_min` to `w_max` (both included), log-spaced with `per_decade` points per
+/// decade up to where the delays of the loop (at most `delay_s` seconds around any loop) turn
+/// the phase faster than that spacing resolves, and from there uniform in ω at
+/// [`DELAY_PHASE_STEP_RAD`]` / delay_s`; merged with points clustered around every lightly
+/// damped pole or zero.
 ///
 /// `resonances` are s-plane poles and/or zeros (conjugates may be given or not; duplicates
 /// are merged). For each with damping `ζ = −Re p / |p| < LIGHT_DAMPING_LIMIT` and natural
 /// frequency `ωn = |p|`, points are put at `ωn` and at `ωn·(1 ± u·ζ)` for
 /// `u ∈ {0.25, 0.5, 1, 2, 4, 8}`, so that a ζ = 0.005 resonance peak and both of its
 /// `|L| = 1` crossings are bracketed even when the peak exceeds 0 dB by a fraction of a
-/// percent. Where a cluster's widest gap is no wider than the log grid's step, the log grid's
+/// percent. Where a cluster's widest gap is no wider than the grid's local step, the grid's
 /// own points strictly inside the cluster's span `ωn·(1 ± 8ζ)` add nothing and are left out
-/// (the range ends are always kept): no gap anywhere is then wider than the log grid's step or
+/// (the range ends are always kept): no gap anywhere is then wider than the grid's step or
 /// a cluster's own. Points outside `[w_min, w_max]` are dropped. Returns an empty grid if
 /// `0 < w_min ≤ w_max < ∞` does not hold.
-pub fn analysis_grid(w_min: f64, w_max: f64, per_decade: usize, resonances: &[c64]) -> Vec<f64> {
+pub fn analysis_grid(
+    w_min: f64,
+    w_max: f64,
+    per_decade: usize,
+    delay_s: f64,
+    resonances: &[c64],
+) -> Vec<f64> {
     if !(w_min.is_finite() && w_max.is_finite() && w_min > 0.0 && w_max >= w_min) {
         return Vec::new();
     }
-    let (ln_min, ln_max) = (w_min.ln(), w_max.ln());
-    let decades = (w_max / w_min).log10();
+    let log_step = std::f64::consts::LN_10 / per_decade.max(1) as f64;
+    // Where the delay's phase step over one log step reaches the limit, and the ω step beyond.
+    let (w_turn, w_step) = if delay_s > 0.0 && delay_s.is_finite() {
+        let w_step = DELAY_PHASE_STEP_RAD / delay_s;
+        ((w_step / log_step).clamp(w_min, w_max), w_step)
+    } else {
+        (w_max, f64::INFINITY)
+    };
+    let (ln_min, ln_turn) = (w_min.ln(), w_turn.ln());
     // `as usize` saturates; the grid is sized by the caller's own range and density.
-    let intervals = ((decades * per_decade.max(1) as f64).ceil() as usize).max(1);
+    let intervals = (((ln_turn - ln_min) / log_step).ceil() as usize).max(1);
     let mut grid: Vec<f64> = (0..=intervals)
         .map(|i| match i {
             0 => w_min,
-            i if i == intervals => w_max,
-            i => (ln_min + (ln_max - ln_min) * i as f64 / intervals as f64).exp(),
+            i if i == intervals => w_turn,
+            i => (ln_min + (ln_turn - ln_min) * i as f64 / intervals as f64).exp(),
         })
         .collect();
+    if w_turn < w_max {
+        let steps = (((w_max - w_turn) / w_step).ceil() as usize).max(1);
+        grid.extend((1..=steps).map(|i| match i {
+            i if i == steps => w_max,
+            i => w_turn + (w_max - w_turn) * i as f64 / steps as f64,
+        }));
+    }
+    // The grid's step in ln ω about ω.
+    let step_at = |w: f64| {
+        let h = if ln_turn > ln_min {
+            (ln_turn - ln_min) / intervals as f64
+        } else {
+            log_step
+        };
+        if w <= w_turn {
+            h
+        } else {
+            h.min(w_step / w)
+        }
+    };
 
-    // The log grid's step in ln ω, and the spans of the clusters that are finer than it.
-    let step = (ln_max - ln_min) / intervals as f64;
+    // The spans of the clusters that are finer than the grid about them.
     let mut fine_spans: Vec<(f64, f64)> = Vec::new();
     let (outer, inner) = (CLUSTER_OFFSETS[5], CLUSTER_OFFSETS[4]);
     let mut clusters: Vec<f64> = Vec::new();
@@ -1332,7 +1376,7 @@ pub fn analysis_grid(w_min: f64, w_max: f64, per_decade: usize, resonances: &[c6
             clusters.push(wn * (1.0 + u * spacing));
         }
         // The widest gap of the cluster: between its two outermost points below ωn.
-        if ((1.0 - inner * spacing) / (1.0 - outer * spacing)).ln() <= step {
+        if ((1.0 - inner * spacing) / (1.0 - outer * spacing)).ln() <= step_at(wn) {
             fine_spans.push((wn * (1.0 - outer * spacing), wn * (1.0 + outer * spacing)));
         }
     }
@@ -1688,7 +1732,7 @@ mod tests {
         // Peak 1.005 (+0.043 dB): crossings ≈ ωn(1 ± ζ·0.1), 0.1% apart.
         let k = gain_for_peak(1.005);
         let l = flexible_loop(k, ZETA, WF);
-        let grid = analysis_grid(0.01, 100.0, 20, &flex_poles(ZETA, WF));
+        let grid = analysis_grid(0.01, 100.0, 20, 0.0, &flex_poles(ZETA, WF));
         let mut evaluations = 0usize;
         let m = loop_margins(
             &mut |w| {
@@ -1814,7 +1858,7 @@ mod tests {
                 // On the analysis grid, which clusters points at the mode: a peak 6.0 or
                 // 1.9 dB below 0 dB is clear of the screen's 0.43 dB (plus the model's error)
                 // and costs nothing beyond the grid; one 0.26 dB below is still searched.
-                let grid = analysis_grid(0.01, 100.0, 60, &flex_poles(zeta, WF));
+                let grid = analysis_grid(0.01, 100.0, 60, 0.0, &flex_poles(zeta, WF));
                 let hidden = dense_crossings(&l, 0.9 * WF, 1.1 * WF, 400_000)
                     .into_iter()
                     .filter(|(kind, _)| *kind == CrossoverKind::Gain)
@@ -1878,7 +1922,7 @@ mod tests {
             flex_band_rad_s: Some((5.0, 20.0)),
             ..Default::default()
         };
-        let grid = analysis_grid(0.01, 100.0, 20, &flex_poles(ZETA, WF));
+        let grid = analysis_grid(0.01, 100.0, 20, 0.0, &flex_poles(ZETA, WF));
         type Case = (Box<dyn Fn(f64) -> c64>, Vec<f64>, MarginOptions);
         let cases: Vec<Case> = vec![
             (
@@ -1938,7 +1982,7 @@ mod tests {
             ..Default::default()
         };
         for grid in [
-            analysis_grid(0.01, 100.0, 20, &flex_poles(ZETA, WF)),
+            analysis_grid(0.01, 100.0, 20, 0.0, &flex_poles(ZETA, WF)),
             logspace(0.01, 100.0, 81),
         ] {
             // Both resolve the peak: the plain grid through the extremum search around its
@@ -1997,6 +2041,7 @@ mod tests {
             0.01,
             100.0,
             20,
+            0.0,
             &[flex_poles(ZETA, WF), flex_poles(ZETA, w2)].concat(),
         );
         let opts = MarginOptions {
@@ -2258,7 +2303,7 @@ mod tests {
             roots.extend(flex_poles(zp, wp));
             roots.extend(flex_poles(zz, wz));
         }
-        let grid = analysis_grid(0.01, 300.0, 20, &roots);
+        let grid = analysis_grid(0.01, 300.0, 20, 0.0, &roots);
         let m = loop_margins(&mut |w| loop_tf(w), &grid, &MarginOptions::default());
         let reference = dense_crossings(&loop_tf, 0.01, 300.0, 4_000_000);
         let gains = reference
@@ -2288,7 +2333,7 @@ mod tests {
     #[test]
     fn analysis_grid_clusters_points_at_light_resonances() {
         let poles = flex_poles(ZETA, WF);
-        let grid = analysis_grid(0.01, 100.0, 20, &poles);
+        let grid = analysis_grid(0.01, 100.0, 20, 0.0, &poles);
         assert_eq!(grid.first(), Some(&0.01));
         assert_eq!(grid.last(), Some(&100.0));
         assert!(grid.windows(2).all(|p| p[0] < p[1]));
@@ -2313,7 +2358,7 @@ mod tests {
         // A cluster coarser than the log grid (ζ = 0.05: widest gap ln(0.8/0.6) = 0.29)
         // keeps the log points inside it.
         assert_eq!(
-            analysis_grid(0.01, 100.0, 20, &flex_poles(0.05, WF)).len(),
+            analysis_grid(0.01, 100.0, 20, 0.0, &flex_poles(0.05, WF)).len(),
             81 + 13
         );
         // Well damped poles and points outside the range add nothing.
@@ -2321,11 +2366,33 @@ mod tests {
             0.01,
             100.0,
             20,
+            0.0,
             &[c64::new(-1.0, 1.0), c64::new(-0.01, 500.0)],
         );
         assert_eq!(plain.len(), 81);
-        assert!(analysis_grid(0.0, 100.0, 20, &poles).is_empty());
-        assert!(analysis_grid(10.0, 1.0, 20, &poles).is_empty());
-        assert_eq!(analysis_grid(1.0, 1.0, 20, &[]), vec![1.0]);
+        assert!(analysis_grid(0.0, 100.0, 20, 0.0, &poles).is_empty());
+
+        // With a delay: log-spaced up to where τ turns the phase by DELAY_PHASE_STEP_RAD per
+        // log step, uniform in ω above it, and nothing changes below that point.
+        let (tau, log_step) = (0.05, 10f64.ln() / 20.0);
+        let w_turn = DELAY_PHASE_STEP_RAD / (tau * log_step);
+        let delayed = analysis_grid(0.01, 300.0, 20, tau, &[]);
+        assert_eq!((delayed[0], *delayed.last().unwrap()), (0.01, 300.0));
+        for p in delayed.windows(2) {
+            let (ln_gap, phase_gap) = ((p[1] / p[0]).ln(), (p[1] - p[0]) * tau);
+            assert!(ln_gap <= log_step * (1.0 + 1e-12), "{p:?}");
+            assert!(p[0] < w_turn * 0.999 || phase_gap <= DELAY_PHASE_STEP_RAD * (1.0 + 1e-12));
+        }
+        let below = |g: &[f64]| g.iter().filter(|&&w| w < w_turn * 0.999).count();
+        let plain = analysis_grid(0.01, 300.0, 20, 0.0, &[]);
+        assert_eq!(below(&delayed), below(&plain));
+        let above = delayed.len() - below(&delayed);
+        let expected = ((300.0 - w_turn) * tau / DELAY_PHASE_STEP_RAD).ceil() as usize;
+        assert!(
+            (expected..=expected + 1).contains(&above),
+            "{above} vs {expected}"
+        );
+        assert!(analysis_grid(10.0, 1.0, 20, 0.0, &poles).is_empty());
+        assert_eq!(analysis_grid(1.0, 1.0, 20, 0.0, &[]), vec![1.0]);
     }
 }

@@ -979,10 +979,15 @@ pub fn analyze_case_z_with_df(
     let reaches_nyquist = opts.w_max_rad_s >= w_top
         && w_top < opts.w_max_rad_s.max(w_nyq)
         && opts.w_max_rad_s >= w_nyq * (1.0 - 1e-6);
+    // Delays around a sampled loop (the sensors' transport delays are not modelled in z):
+    // the computational delay, the estimate's samples and one more period for the hold and
+    // the sampling.
+    let delay_s = zopts.input_delay_s + (zopts.estimate_delay_samples as f64 + 1.0) * t;
     let grid = analysis_grid(
         opts.w_min_rad_s,
         w_top,
         opts.per_decade,
+        delay_s,
         &merge_resonances(resonances),
     );
     let flex_lo = v

@@ -20,7 +20,7 @@ fn response(k: f64, p1: f64, p2: f64, tau: f64) -> impl FnMut(f64) -> c64 {
 }
 
 fn grid() -> Vec<f64> {
-    analysis_grid(1e-3, 1e3, 60, &[])
+    analysis_grid(1e-3, 1e3, 60, 0.0, &[])
 }
 
 /// Crossovers of one kind, by frequency.

@@ -176,6 +176,18 @@ pub struct Sensors {
     pub pade_order: usize,
 }
 
+impl Sensors {
+    /// The longest sensor or estimate delay: a bound on the delay around any loop (each loop
+    /// reads its measurements through one sensor chain).
+    pub fn max_delay_s(&self) -> f64 {
+        self.gyro
+            .delay_s
+            .max(self.accelerometer.delay_s)
+            .max(self.alpha_beta_delay_s)
+            .max(self.attitude_delay_s)
+    }
+}
+
 /// "Hydraulic actuator model (B)": electro-hydraulic servo with ram compliance and
 /// differential-pressure feedback. See `plant::actuator` for the equations.
 #[derive(Debug, Clone, PartialEq)]
