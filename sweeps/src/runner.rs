@@ -795,7 +795,28 @@ fn remove_stale_temporaries(out: &Path, shard: Shard) -> io::Result<()> {
             }
         }
     }
+    // Temporaries of part records (the directory is this shard's own).
+    if let Ok(entries) = fs::read_dir(manifest::records_dir(&own)) {
+        for entry in entries {
+            let path = entry?.path();
+            if path
+                .file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.contains(".json.tmp-"))
+            {
+                fs::remove_file(&path)?;
+            }
+        }
+    }
     Ok(())
+}
+
+/// Whether the part records since the manifest was last written are due to be taken into it:
+/// when they reach an eighth of the parts it lists (at least 8), so that over a run of n
+/// batches the manifest is rewritten O(log n) times and each part is written into it about
+/// eight times in all, instead of n/2 times with a rewrite per batch.
+fn consolidation_due(records: u64, listed: u64) -> bool {
+    records * 8 >= listed.max(64)
 }
 
 /// Runs (or resumes) a sweep into `opts.out`. Stops cleanly after the batch in flight when
@@ -863,7 +884,7 @@ pub fn run(
     m.cases_done = m.parts.iter().map(|p| p.cases).sum();
     m.cases_failed = m.parts.iter().map(|p| p.failed).sum();
     let manifest_path = manifest::manifest_path(&opts.out, opts.shard);
-    manifest::write_with(&*opts.storage, &manifest_path, &m)?;
+    manifest::write_consolidated(&*opts.storage, &manifest_path, &m)?;
 
     let batch = m.batch_size;
     let planned = m.cases_planned;
@@ -906,6 +927,8 @@ pub fn run(
                 same_directory(&out, identity).err().unwrap_or(e)
             };
             let mut write_cpu_s = 0.0;
+            // Part records written since the manifest was.
+            let mut unconsolidated = 0u64;
             for (b, records, analysis_s) in rx {
                 let t0 = Instant::now();
                 let cpu0 = thread_cpu_s();
@@ -939,6 +962,13 @@ pub fn run(
                     failed,
                     files,
                 };
+                let committed = same_directory(&out, identity).and_then(|()| {
+                    manifest::write_part_record(&*opts.storage, &manifest_path, &part)
+                });
+                if let Err(e) = committed {
+                    return Err(fail(e));
+                }
+                unconsolidated += 1;
                 let at = m.parts.partition_point(|p| p.batch < b);
                 m.parts.insert(at, part);
                 m.cases_done += records.len() as u64;
@@ -952,10 +982,13 @@ pub fn run(
                 last_update = Instant::now();
                 m.timings.updated_unix_s = now_unix();
                 let t1 = Instant::now();
-                if let Err(e) = same_directory(&out, identity)
-                    .and_then(|()| manifest::write_with(&*opts.storage, &manifest_path, &m))
-                {
-                    return Err(fail(e));
+                if consolidation_due(unconsolidated, m.parts.len() as u64) {
+                    if let Err(e) = same_directory(&out, identity).and_then(|()| {
+                        manifest::write_consolidated(&*opts.storage, &manifest_path, &m)
+                    }) {
+                        return Err(fail(e));
+                    }
+                    unconsolidated = 0;
                 }
                 let dt = t1.elapsed().as_secs_f64();
                 write_s += dt;
@@ -1013,7 +1046,7 @@ pub fn run(
         // What the writer finished stays listed; the manifest says where the run stopped.
         m.status = "interrupted".to_owned();
         m.timings.updated_unix_s = now_unix();
-        manifest::write_with(&*opts.storage, &manifest_path, &m)?;
+        manifest::write_consolidated(&*opts.storage, &manifest_path, &m)?;
         return Err(e);
     }
     let interrupted = m.cases_done < m.cases_planned;
@@ -1024,7 +1057,7 @@ pub fn run(
     }
     .to_owned();
     m.timings.updated_unix_s = now_unix();
-    manifest::write_with(&*opts.storage, &manifest_path, &m)?;
+    manifest::write_consolidated(&*opts.storage, &manifest_path, &m)?;
     progress.finish();
     Ok(RunReport {
         manifest_path,

@@ -359,3 +359,76 @@ fn resume_keeps_identical_parts_and_refuses_to_overwrite_different_ones() {
     .to_string();
     assert!(err.contains("but the manifest recorded 0000"), "{err}");
 }
+
+/// 20 one-case batches: the manifest is rewritten at the start, when the part records reach
+/// 8 (after batches 8 and 16: an eighth of what it lists, at least 8) and at the end, 4 times
+/// where a rewrite per batch would make 22; a power loss at operations spread over the run
+/// (mid-run rewrites and record removals included) keeps what was committed, and a resume
+/// completes the dataset of an uninterrupted run.
+#[test]
+fn the_manifest_takes_in_part_records_a_few_times_per_run() {
+    let values: Vec<String> = (0..20)
+        .map(|i| format!("{:.1}", 2.0 + 0.4 * i as f64))
+        .collect();
+    let spec = SPEC.replace("[3.0, 4.0, 5.0, 6.0]", &format!("[{}]", values.join(", ")));
+    let sweep = Sweep::load("records.toml", &spec).unwrap();
+    let run_with = |out: &Path, storage: Arc<dyn Storage>, resume: bool| {
+        let opts = RunOptions {
+            out: out.to_owned(),
+            shard: Shard::ALL,
+            resume,
+            batch_size: 1,
+            threads: Some(1),
+            gpu: None,
+            storage,
+        };
+        run(&sweep, &opts, &AtomicBool::new(false), &Silent).map(|r| r.manifest)
+    };
+    let reference = run_with(
+        &scratch("records-reference"),
+        Arc::new(disperse_reports::storage::Disk),
+        false,
+    )
+    .unwrap();
+    assert_eq!(reference.cases_done, 20);
+    let want = listing(&reference);
+
+    let counter = Arc::new(FaultyDisk::counting());
+    let out = scratch("records-count");
+    run_with(&out, counter.clone(), false).unwrap();
+    assert!(!manifest::records_dir(&out.join("manifest.json")).exists());
+    let (by_kind, total) = counter.counts();
+    // Every batch renames its five parts and its record into place; the rest are manifests.
+    let manifest_writes = by_kind[&Op::Rename] - 20 * 6;
+    assert_eq!(manifest_writes, 4);
+
+    let mut kept_any = 0;
+    for i in (0..total).step_by(11) {
+        let name = format!("records-power-{i}");
+        let out = scratch(&name);
+        let t = Trigger {
+            op: None,
+            nth: i,
+            fault: Fault::PowerLoss,
+        };
+        let disk = Arc::new(FaultyDisk::new(t, i));
+        assert!(run_with(&out, disk.clone(), false).is_err(), "{name}");
+        if committed_parts_intact(&out, &name) > 0 {
+            kept_any += 1;
+        }
+        let m = run_with(&out, Arc::new(disperse_reports::storage::Disk), true)
+            .unwrap_or_else(|e| panic!("{name}: resume failed: {e}"));
+        assert_eq!(
+            (m.status.as_str(), m.cases_done),
+            ("complete", 20),
+            "{name}"
+        );
+        assert_eq!(listing(&m), want, "{name}: resumed dataset differs");
+        assert!(
+            !manifest::records_dir(&out.join("manifest.json")).exists(),
+            "{name}"
+        );
+        no_temporaries(&out);
+    }
+    assert!(kept_any > total as usize / 11 / 2, "{kept_any}");
+}
