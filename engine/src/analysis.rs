@@ -32,7 +32,7 @@ pub struct AnalysisOptions {
     pub w_min_rad_s: f64,
     pub w_max_rad_s: f64,
     /// Density of the log part of the grid (see [`analysis_grid`]). The default, 30, finds the
-    /// same crossovers as 240 on the Shuttle's dispersed cases (`engine/tests/grid_density.rs`).
+    /// same crossovers as 240 on the Shuttle's dispersed cases (`sweeps/tests/grid_density.rs`).
     pub per_decade: usize,
     /// Delay form for the margins: exact e^{−sτ} (default) or the Padé states of the model.
     pub margin_delays: DelayModel,

@@ -5,9 +5,9 @@
 //! records reach an eighth of the parts it lists (and at the end of a run), removing the
 //! records it took in. A manifest rewritten after every batch would make a run's writing
 //! quadratic in its length (1.5 KB per part, rewritten per batch); this way each part is
-//! written into a manifest about eight times over the whole run. [`read`] lists the
-//! manifest's parts together with its records, so after a kill at any moment it lists exactly
-//! the batches whose files are complete.
+//! written into a manifest about nine times over the whole run, each rewrite 9/8 the size of
+//! the last. [`read`] lists the manifest's parts together with its records, so after a kill at
+//! any moment it lists exactly the batches whose files are complete.
 //!
 //! A run of the whole sweep writes `OUT/manifest.json`; shard i of N writes
 //! `OUT/manifest-shard-i-of-N.json`, so N processes share one directory without sharing a

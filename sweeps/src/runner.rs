@@ -814,7 +814,8 @@ fn remove_stale_temporaries(out: &Path, shard: Shard) -> io::Result<()> {
 /// Whether the part records since the manifest was last written are due to be taken into it:
 /// when they reach an eighth of the parts it lists (at least 8), so that over a run of n
 /// batches the manifest is rewritten O(log n) times and each part is written into it about
-/// eight times in all, instead of n/2 times with a rewrite per batch.
+/// nine times in all (each rewrite 9/8 the size of the last), instead of n/2 times with a
+/// rewrite per batch.
 fn consolidation_due(records: u64, listed: u64) -> bool {
     records * 8 >= listed.max(64)
 }
