@@ -1,14 +1,15 @@
 //! The sweep runner's own costs: turning a batch of analysed cases into the five Parquet parts
-//! (which must stay a small share of a sweep's wall time), and a small rigid-body sweep end to
-//! end, in cases per second (criterion's throughput), against the single-threaded analysis of
-//! the same cases in the same run.
+//! (which must stay a small share of a sweep's wall time), split into building the Arrow
+//! arrays and encoding them in memory, and a small rigid-body sweep end to end, in cases per
+//! second (criterion's throughput), against the single-threaded analysis of the same cases in
+//! the same run.
 
 use std::sync::atomic::AtomicBool;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use disperse_engine::analysis::analyze_case_with_df;
 use disperse_engine::control::design;
-use disperse_reports::results::{record_batches, write_parquet_atomic, CaseRecord};
+use disperse_reports::results::{encode_parquet, record_batches, write_parquet_atomic, CaseRecord};
 use disperse_sweeps::{run, RunOptions, Shard, Silent, Sweep};
 
 const SPEC: &str = r#"
@@ -64,6 +65,29 @@ fn runner(c: &mut Criterion) {
             }
         })
     });
+    // The arrays alone: the writer's share that is not Parquet encoding or file I/O.
+    g.bench_function("record_batches_64_cases", |b| {
+        b.iter(|| record_batches(&params, "s", &records))
+    });
+    // Parquet encoding alone, in memory (no file, no fsync), of a sweep's default batch of
+    // 256 cases (the 64 four times over).
+    let batch_256: Vec<CaseRecord> = (0..256)
+        .map(|k| CaseRecord {
+            case_id: k,
+            ..records[k as usize % 64].clone()
+        })
+        .collect();
+    let batches = record_batches(&params, "s", &batch_256);
+    g.throughput(Throughput::Elements(256));
+    g.bench_function("encode_parquet_256_cases", |b| {
+        b.iter(|| {
+            batches
+                .iter()
+                .map(|(_, rb)| encode_parquet(rb, &[]).unwrap().len())
+                .sum::<usize>()
+        })
+    });
+    g.throughput(Throughput::Elements(64));
     g.bench_function("analysis_64_rigid_cases_single_thread", |b| {
         b.iter(|| {
             for k in 0..64 {
