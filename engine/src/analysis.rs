@@ -13,7 +13,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 use faer::{c64, Mat};
 
 use crate::control::{
-    closed_loop, controller_ss, interconnect_parts, Config, Design, LoopId, CONFIGS,
+    closed_loop_state_matrix, controller_ss, interconnect_parts, Config, Design, LoopId, CONFIGS,
 };
 use crate::fastresp::{BlockResponse, ResponseScratch};
 use crate::limitcycle::RcsDescribing;
@@ -172,19 +172,29 @@ fn largest_scc(a: &Mat<f64>) -> Vec<usize> {
 
 /// Closed-loop eigenvalues with the neutral states split off (A is block triangular in them).
 pub fn closed_loop_eigen(config: Config, cl: &StateSpace) -> Result<EigenSummary, AnalysisError> {
-    let drop = neutral_states(&cl.a);
-    let keep: Vec<usize> = (0..cl.nx()).filter(|j| !drop.contains(j)).collect();
-    let a = Mat::from_fn(keep.len(), keep.len(), |i, j| cl.a[(keep[i], keep[j])]);
+    closed_loop_matrix_eigen(config, &cl.a, &|j| cl.states[j].clone())
+}
+
+/// [`closed_loop_eigen`] of the closed-loop matrix `cl_a` alone; `state_name(j)` names state
+/// j (asked only for the neutral states).
+pub fn closed_loop_matrix_eigen(
+    config: Config,
+    cl_a: &Mat<f64>,
+    state_name: &dyn Fn(usize) -> String,
+) -> Result<EigenSummary, AnalysisError> {
+    let drop = neutral_states(cl_a);
+    let keep: Vec<usize> = (0..cl_a.nrows()).filter(|j| !drop.contains(j)).collect();
+    let a = Mat::from_fn(keep.len(), keep.len(), |i, j| cl_a[(keep[i], keep[j])]);
     let ev =
         crate::linalg::eigenvalues(a.as_ref()).map_err(|_| AnalysisError::Eigen(config.name()))?;
     let mut s = summarise(config, ev);
     if !drop.is_empty() {
-        let an = Mat::from_fn(drop.len(), drop.len(), |i, j| cl.a[(drop[i], drop[j])]);
+        let an = Mat::from_fn(drop.len(), drop.len(), |i, j| cl_a[(drop[i], drop[j])]);
         s.neutral_eigenvalues = crate::linalg::eigenvalues(an.as_ref())
             .map_err(|_| AnalysisError::Eigen(config.name()))?;
         s.stable &= s.neutral_eigenvalues.iter().all(|z| z.re <= 0.0);
     }
-    s.neutral_states = drop.iter().map(|&j| cl.states[j].clone()).collect();
+    s.neutral_states = drop.iter().map(|&j| state_name(j)).collect();
     Ok(s)
 }
 
@@ -961,8 +971,17 @@ pub fn prepare_case(
     let model = CaseModel::new(v, design, opts)?;
     let mut eigen = Vec::with_capacity(3);
     for cfg in CONFIGS {
-        let cl = closed_loop(&model.plant_pade, &model.controller, &cfg.loops());
-        eigen.push(closed_loop_eigen(cfg, &cl)?);
+        let (plant, ctrl) = (&model.plant_pade, &model.controller);
+        let a = closed_loop_state_matrix(plant, ctrl, &cfg.loops());
+        let n = plant.ss.nx();
+        let name = |j: usize| {
+            if j < n {
+                plant.ss.states[j].clone()
+            } else {
+                ctrl.states[j - n].clone()
+            }
+        };
+        eigen.push(closed_loop_matrix_eigen(cfg, &a, &name)?);
     }
     // Grid points cluster at every lightly damped pole: the closed-loop ones of every
     // configuration, the open-loop flex modes (where the plant has them) and the

@@ -145,61 +145,24 @@ pub fn closed_loop(
     closed: &[crate::control::LoopId],
 ) -> StateSpace {
     let p = &plant.ss;
-    let rows = measured_rows(plant, ctrl);
-    let (n, nc, nu) = (p.nx(), ctrl.nx(), p.nu());
-    let cm = Mat::from_fn(rows.len(), n, |i, j| p.c[(rows[i], j)]);
-    let dm = Mat::from_fn(rows.len(), nu, |i, j| p.d[(rows[i], j)]);
-    let mix = demand_mixing(plant);
-    let mut ms = mix.clone(); // M·S: only closed loops feed back
-    for l in crate::control::ALL_LOOPS {
-        if !closed.contains(&l) {
-            for i in 0..nu {
-                ms[(i, l.index())] = 0.0;
-            }
-        }
-    }
-    // u = G M d + G M S (Ck xc + Dk Cm x), G = (I − M S Dk Dm)⁻¹ (identity when Dm = 0).
-    let g = (Mat::<f64>::identity(nu, nu) - &ms * &ctrl.d * &dm)
-        .partial_piv_lu()
-        .inverse();
-    let u_x = &g * &ms * &ctrl.d * &cm;
-    let u_xc = &g * &ms * &ctrl.c;
-    let u_d = &g * &mix;
-    let y_x = &cm + &dm * &u_x;
-    let y_xc = &dm * &u_xc;
-    let y_d = &dm * &u_d;
+    let t = Feedback::new(plant, ctrl, closed);
+    let (n, nc) = (p.nx(), ctrl.nx());
+    let a = t.state_matrix(p, ctrl);
+    let u_d = &t.g * &t.mix;
+    let y_d = &t.dm * &u_d;
     let nt = n + nc;
-    let mut a = Mat::zeros(nt, nt);
     let mut b = Mat::zeros(nt, 7);
     let mut c = Mat::zeros(7, nt);
-    let top_x = &p.a + &p.b * &u_x;
-    let top_xc = &p.b * &u_xc;
-    let bot_x = &ctrl.b * &y_x;
-    let bot_xc = &ctrl.a + &ctrl.b * &y_xc;
     let b_top = &p.b * &u_d;
     let b_bot = &ctrl.b * &y_d;
-    let c_x = &ctrl.d * &y_x;
-    let c_xc = &ctrl.c + &ctrl.d * &y_xc;
+    let c_x = &ctrl.d * &t.y_x;
+    let c_xc = &ctrl.c + &ctrl.d * &t.y_xc;
     let d = &ctrl.d * &y_d;
-    for i in 0..n {
-        for j in 0..n {
-            a[(i, j)] = top_x[(i, j)];
-        }
-        for j in 0..nc {
-            a[(i, n + j)] = top_xc[(i, j)];
-        }
-        for j in 0..7 {
+    for j in 0..7 {
+        for i in 0..n {
             b[(i, j)] = b_top[(i, j)];
         }
-    }
-    for i in 0..nc {
-        for j in 0..n {
-            a[(n + i, j)] = bot_x[(i, j)];
-        }
-        for j in 0..nc {
-            a[(n + i, n + j)] = bot_xc[(i, j)];
-        }
-        for j in 0..7 {
+        for i in 0..nc {
             b[(n + i, j)] = b_bot[(i, j)];
         }
     }
@@ -224,6 +187,80 @@ pub fn closed_loop(
         inputs: Names::new(names.iter().map(|n| format!("{n}_injected")).collect()),
         outputs: Names::new(names),
         output_delay_s: vec![0.0; 7],
+    }
+}
+
+/// The A of [`closed_loop`] alone (states: plant, then controller), for the eigenvalues of a
+/// configuration: no input, output or name is built.
+pub fn closed_loop_state_matrix(
+    plant: &Plant,
+    ctrl: &StateSpace,
+    closed: &[crate::control::LoopId],
+) -> Mat<f64> {
+    Feedback::new(plant, ctrl, closed).state_matrix(&plant.ss, ctrl)
+}
+
+/// What closing the loops `closed` makes of the plant input u and the measured outputs y:
+/// u = G M d + G M S (Ck xc + Dk Cm x) with G = (I − M S Dk Dm)⁻¹ (identity when Dm = 0),
+/// M the demand mixing and S the selection of the closed loops; u = u_x x + u_xc xc + G M d,
+/// y = y_x x + y_xc xc + Dm G M d.
+struct Feedback {
+    dm: Mat<f64>,
+    mix: Mat<f64>,
+    g: Mat<f64>,
+    u_x: Mat<f64>,
+    u_xc: Mat<f64>,
+    y_x: Mat<f64>,
+    y_xc: Mat<f64>,
+}
+
+impl Feedback {
+    fn new(plant: &Plant, ctrl: &StateSpace, closed: &[crate::control::LoopId]) -> Feedback {
+        let p = &plant.ss;
+        let rows = measured_rows(plant, ctrl);
+        let (n, nu) = (p.nx(), p.nu());
+        let cm = Mat::from_fn(rows.len(), n, |i, j| p.c[(rows[i], j)]);
+        let dm = Mat::from_fn(rows.len(), nu, |i, j| p.d[(rows[i], j)]);
+        let mix = demand_mixing(plant);
+        let mut ms = mix.clone(); // M·S: only closed loops feed back
+        for l in crate::control::ALL_LOOPS {
+            if !closed.contains(&l) {
+                for i in 0..nu {
+                    ms[(i, l.index())] = 0.0;
+                }
+            }
+        }
+        let g = (Mat::<f64>::identity(nu, nu) - &ms * &ctrl.d * &dm)
+            .partial_piv_lu()
+            .inverse();
+        let u_x = &g * &ms * &ctrl.d * &cm;
+        let u_xc = &g * &ms * &ctrl.c;
+        let y_x = &cm + &dm * &u_x;
+        let y_xc = &dm * &u_xc;
+        Feedback {
+            dm,
+            mix,
+            g,
+            u_x,
+            u_xc,
+            y_x,
+            y_xc,
+        }
+    }
+
+    /// [[A_p + B_p u_x, B_p u_xc], [B_k y_x, A_k + B_k y_xc]].
+    fn state_matrix(&self, p: &StateSpace, ctrl: &StateSpace) -> Mat<f64> {
+        let (n, nc) = (p.nx(), ctrl.nx());
+        let top_x = &p.a + &p.b * &self.u_x;
+        let top_xc = &p.b * &self.u_xc;
+        let bot_x = &ctrl.b * &self.y_x;
+        let bot_xc = &ctrl.a + &ctrl.b * &self.y_xc;
+        Mat::from_fn(n + nc, n + nc, |i, j| match (i < n, j < n) {
+            (true, true) => top_x[(i, j)],
+            (true, false) => top_xc[(i, j - n)],
+            (false, true) => bot_x[(i - n, j)],
+            (false, false) => bot_xc[(i - n, j - n)],
+        })
     }
 }
 
