@@ -188,25 +188,33 @@ fn is_record_name(name: &str) -> bool {
     name.starts_with('b') && name.ends_with(".json")
 }
 
-/// The part records of a manifest, by batch. A record that cannot be read is an error naming
-/// it: records are written atomically, so one is damaged only by the disk itself.
-fn read_part_records(manifest_path: &Path) -> io::Result<Vec<Part>> {
+/// The part record files of a manifest (none if its records directory is missing).
+fn record_files(manifest_path: &Path) -> io::Result<Vec<PathBuf>> {
     let dir = records_dir(manifest_path);
     let entries = match fs::read_dir(&dir) {
         Ok(e) => e,
         Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => return Err(io::Error::new(e.kind(), format!("{}: {e}", dir.display()))),
     };
-    let mut parts = Vec::new();
+    let mut files = Vec::new();
     for entry in entries {
         let path = entry?.path();
-        if !path
+        if path
             .file_name()
             .and_then(|n| n.to_str())
             .is_some_and(is_record_name)
         {
-            continue;
+            files.push(path);
         }
+    }
+    Ok(files)
+}
+
+/// The part records of a manifest, by batch. A record that cannot be read is an error naming
+/// it: records are written atomically, so one is damaged only by the disk itself.
+fn read_part_records(manifest_path: &Path) -> io::Result<Vec<Part>> {
+    let mut parts = Vec::new();
+    for path in record_files(manifest_path)? {
         let bytes = fs::read(&path)
             .map_err(|e| io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
         let part: Part = serde_json::from_slice(&bytes).map_err(|e| {
@@ -254,22 +262,11 @@ pub fn write_consolidated(
 ) -> io::Result<()> {
     write_with(storage, path, m)?;
     let dir = records_dir(path);
-    let Ok(entries) = fs::read_dir(&dir) else {
-        return Ok(());
-    };
-    let mut removed = false;
-    for entry in entries {
-        let record = entry?.path();
-        if record
-            .file_name()
-            .and_then(|n| n.to_str())
-            .is_some_and(is_record_name)
-        {
-            storage.remove_file(&record)?;
-            removed = true;
-        }
+    let records = record_files(path)?;
+    for record in &records {
+        storage.remove_file(record)?;
     }
-    if removed {
+    if !records.is_empty() {
         storage.sync_dir(&dir)?;
     }
     // Only an empty directory goes (a temporary of another process's record keeps it).

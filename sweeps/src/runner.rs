@@ -769,43 +769,30 @@ fn write_part(
 fn remove_stale_temporaries(out: &Path, shard: Shard) -> io::Result<()> {
     let prefix = format!("part-s{}of{}-", shard.index, shard.count);
     for table in results::TABLES {
-        let dir = out.join(table);
-        let Ok(entries) = fs::read_dir(&dir) else {
-            continue;
-        };
-        for entry in entries {
-            let path = entry?.path();
-            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-            if name.starts_with(&prefix) && name.contains(".parquet.tmp-") {
-                fs::remove_file(&path)?;
-            }
-        }
+        remove_files_named(&out.join(table), |n| {
+            n.starts_with(&prefix) && n.contains(".parquet.tmp-")
+        })?;
     }
     let own = manifest::manifest_path(out, shard);
     let prefix = format!("{}.tmp-", own.file_name().unwrap().to_string_lossy());
-    if let Ok(entries) = fs::read_dir(out) {
-        for entry in entries {
-            let path = entry?.path();
-            if path
-                .file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with(&prefix))
-            {
-                fs::remove_file(&path)?;
-            }
-        }
-    }
+    remove_files_named(out, |n| n.starts_with(&prefix))?;
     // Temporaries of part records (the directory is this shard's own).
-    if let Ok(entries) = fs::read_dir(manifest::records_dir(&own)) {
-        for entry in entries {
-            let path = entry?.path();
-            if path
-                .file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.contains(".json.tmp-"))
-            {
-                fs::remove_file(&path)?;
-            }
+    remove_files_named(&manifest::records_dir(&own), |n| n.contains(".json.tmp-"))
+}
+
+/// Removes the files of `dir` whose names satisfy `stale`; a missing directory has none.
+fn remove_files_named(dir: &Path, stale: impl Fn(&str) -> bool) -> io::Result<()> {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return Ok(());
+    };
+    for entry in entries {
+        let path = entry?.path();
+        if path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(&stale)
+        {
+            fs::remove_file(&path)?;
         }
     }
     Ok(())
