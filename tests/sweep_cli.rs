@@ -705,18 +705,32 @@ fn an_output_directory_removed_mid_run_stops_the_sweep_with_a_clear_error() {
     assert!(!err.contains("panicked"), "{err}");
 }
 
+/// Cases committed so far: those the manifest lists and those of the part records written
+/// since (`manifest.parts/`; the manifest takes them in only every few batches).
 fn manifest_done(out: &Path) -> u64 {
-    std::fs::read(out.join("manifest.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+    let json = |path: &Path| {
+        std::fs::read(path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+    };
+    let listed = json(&out.join("manifest.json"))
         .and_then(|m| m["cases_done"].as_u64())
-        .unwrap_or(0)
+        .unwrap_or(0);
+    let recorded: u64 = std::fs::read_dir(out.join("manifest.parts"))
+        .into_iter()
+        .flatten()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".json"))
+        .filter_map(|e| json(&e.path()))
+        .filter_map(|p| p["cases"].as_u64())
+        .sum();
+    listed + recorded
 }
 
 /// SIGKILL at exact file operations (`DISPERSE_STORAGE_FAULT=sigkill:OP:N`, a test hook of the
-/// CLI): just before every rename (a part or a manifest complete under its temporary name) and
-/// just after it, before the directory is synced and before the manifest lists the part. Each
-/// killed run is resumed; the dataset equals an uninterrupted run.
+/// CLI): just before every rename (a part, a record or a manifest complete under its temporary
+/// name) and just after it, before the directory is synced and before the batch's record lists
+/// the part. Each killed run is resumed; the dataset equals an uninterrupted run.
 #[test]
 fn sigkill_before_and_after_every_rename_loses_and_duplicates_nothing() {
     let dir = scratch("sweep-targeted-kills");
@@ -731,7 +745,7 @@ fn sigkill_before_and_after_every_rename_loses_and_duplicates_nothing() {
         "5",
     ]);
     let expected = dataset(&reference);
-    // 2 batches: the first manifest, 5 parts and a manifest per batch, the final manifest.
+    // 2 batches: the first manifest, 5 parts and a record per batch, the final manifest.
     let renames = 1 + 2 * 6 + 1;
     let mut killed = 0;
     for op in ["rename", "sync-dir"] {
