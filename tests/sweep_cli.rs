@@ -318,15 +318,7 @@ fn ctrl_c_stops_after_the_batch_in_flight_and_resumes() {
         .unwrap();
     // Wait until some batches are written, then interrupt.
     let t0 = std::time::Instant::now();
-    loop {
-        let done = std::fs::read(out.join("manifest.json"))
-            .ok()
-            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-            .and_then(|m| m["cases_done"].as_u64())
-            .unwrap_or(0);
-        if done >= 20 {
-            break;
-        }
+    while manifest_done(&out) < 20 {
         assert!(t0.elapsed() < Duration::from_secs(120), "no progress");
         std::thread::sleep(Duration::from_millis(20));
     }
