@@ -111,8 +111,9 @@ struct AnalyzeArgs {
     /// Skip the describing-function limit-cycle check of the RCS loops.
     #[arg(long)]
     no_df: bool,
-    /// Analysis grid density (log points per decade, before resonance clustering and the
-    /// uniform spacing where the delays turn the phase fast).
+    /// Analysis grid density (log points per decade of the base grid, before resonance
+    /// clustering, the uniform spacing where the delays turn the phase fast and the refinement
+    /// wherever a loop changes fast).
     #[arg(long, default_value_t = disperse_engine::analysis::AnalysisOptions::default().per_decade)]
     per_decade: usize,
     #[command(flatten)]

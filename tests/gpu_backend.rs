@@ -449,8 +449,9 @@ fn bench_measures_the_cpu_and_the_gpu_path_in_one_run() {
         assert!(r["cases_per_s"].as_f64().unwrap() > 0.0);
         if r["backend"] == "gpu" {
             let g = &r["gpu"];
-            // Every grid point of every case went through the GPU.
-            assert!(g["tasks"].as_u64().unwrap() >= 6 * 100, "{g}");
+            // Every base grid point of every case went through the GPU (the rigid model's
+            // base grid has about 80 points; its refinement is evaluated on the CPU).
+            assert!(g["tasks"].as_u64().unwrap() >= 6 * 75, "{g}");
             assert!(g["dispatches"].as_u64().unwrap() >= 1);
             for k in ["pack_s", "upload_s", "kernels_s", "download_s"] {
                 assert!(g[k].as_f64().unwrap() >= 0.0, "{k}: {g}");

@@ -6,7 +6,7 @@
 //! is the Schur complement L_ii − L_iS (I + L_SS)⁻¹ L_Si. L(jω) is computed once per frequency
 //! (the grid and every refinement point) and shared by all 14 loop/configuration pairs.
 
-use std::cell::RefCell;
+use std::cell::{OnceCell, RefCell};
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
 
@@ -19,7 +19,8 @@ use crate::fastresp::{BlockResponse, ResponseScratch};
 use crate::limitcycle::RcsDescribing;
 use crate::linalg::cabs1;
 use crate::margins::{
-    analysis_grid, loop_margins, loop_margins_on_grid, GridResponse, LoopMargins, MarginOptions,
+    analysis_grid, densify_band, loop_margins, loop_margins_on_grid, refine_grid, GridResponse,
+    LoopMargins, MarginOptions, FLEX_BAND_PER_DECADE,
 };
 use crate::modes::wn_zeta;
 use crate::plant::{build_plant, DelayModel, Plant, PlantError, PlantOptions};
@@ -31,8 +32,10 @@ use crate::vehicle::Vehicle;
 pub struct AnalysisOptions {
     pub w_min_rad_s: f64,
     pub w_max_rad_s: f64,
-    /// Density of the log part of the grid (see [`analysis_grid`]). The default, 30, finds the
-    /// same crossovers as 240 on the Shuttle's dispersed cases (`sweeps/tests/grid_density.rs`).
+    /// Density of the log part of the base grid (see [`analysis_grid`]), which
+    /// [`refine_grid`] then refines wherever a loop changes fast. The default, 10, finds the
+    /// same crossovers as a base of 240 on the Shuttle's dispersed cases
+    /// (`sweeps/tests/grid_density.rs`).
     pub per_decade: usize,
     /// Delay form for the margins: exact e^{−sτ} (default) or the Padé states of the model.
     pub margin_delays: DelayModel,
@@ -49,7 +52,7 @@ impl Default for AnalysisOptions {
         AnalysisOptions {
             w_min_rad_s: 1e-3,
             w_max_rad_s: 10f64.powf(2.5),
-            per_decade: 30,
+            per_decade: 10,
             margin_delays: DelayModel::Exact,
             flex_filters: true,
             plant: None,
@@ -279,8 +282,11 @@ pub struct CaseModel {
     pub controller: StateSpace,
     /// P_m(jω)·M (measured outputs × 7 demands) and K(jω), each by block forward
     /// substitution over the systems' strongly connected blocks (see `fastresp`).
-    plant_resp: BlockResponse,
-    ctrl_resp: BlockResponse,
+    /// Built on first use where `series_resp` serves the CPU path (only a batched backend
+    /// asks for them then).
+    split_resp: OnceCell<(BlockResponse, BlockResponse)>,
+    /// What `split_resp` is built from: the plant's B·M, measured C and D·M, their delays.
+    measured: (Mat<f64>, Mat<f64>, Mat<f64>, Vec<f64>),
     /// Where no delay separates plant and controller: the series connection plant →
     /// controller as one system (7 demands in, 7 demands out), L = −(its response). One block
     /// solve instead of two responses and their product.
@@ -313,12 +319,14 @@ impl CaseModel {
             .unwrap_or_else(|| PlantOptions::from_vehicle(v));
         po.delays = DelayModel::Pade;
         let plant_pade = build_plant(v, &po)?;
-        let plant_margin = if opts.margin_delays == DelayModel::Exact {
-            po.delays = DelayModel::Exact;
-            build_plant(v, &po)?
-        } else {
-            plant_pade.clone()
-        };
+        // Without sensor delays the two delay forms give the same plant.
+        let plant_margin =
+            if opts.margin_delays == DelayModel::Exact && loop_delay_bound_s(v, opts) > 0.0 {
+                po.delays = DelayModel::Exact;
+                build_plant(v, &po)?
+            } else {
+                plant_pade.clone()
+            };
         let controller = controller_ss(design, opts.flex_filters);
         let (rows, mix) = interconnect_parts(&plant_margin, &controller);
         let p = &plant_margin.ss;
@@ -326,34 +334,31 @@ impl CaseModel {
         let cm = Mat::from_fn(rows.len(), p.nx(), |i, j| p.c[(rows[i], j)]);
         let dm = Mat::from_fn(rows.len(), p.nu(), |i, j| p.d[(rows[i], j)]) * &mix;
         let delays: Vec<f64> = rows.iter().map(|&i| p.output_delay_s[i]).collect();
-        let plant_resp =
-            BlockResponse::new(p.a.as_ref(), bm.as_ref(), cm.as_ref(), dm.as_ref(), &delays);
-        let c = &controller;
-        let ctrl_resp = BlockResponse::new(
-            c.a.as_ref(),
-            c.b.as_ref(),
-            c.c.as_ref(),
-            c.d.as_ref(),
-            &c.output_delay_s,
-        );
-        let delay_free = delays.iter().chain(&c.output_delay_s).all(|&t| t == 0.0);
-        let series_resp = delay_free.then(|| series_response(p.a.as_ref(), &bm, &cm, &dm, c));
-        let scratch = RefCell::new((
-            plant_resp.scratch(),
-            ctrl_resp.scratch(),
-            Mat::zeros(0, 0),
-            Mat::zeros(0, 0),
-            Mat::zeros(7, 7),
-        ));
-        Ok(CaseModel {
+        let delay_free = delays
+            .iter()
+            .chain(&controller.output_delay_s)
+            .all(|&t| t == 0.0);
+        let series_resp =
+            delay_free.then(|| series_response(p.a.as_ref(), &bm, &cm, &dm, &controller));
+        let model = CaseModel {
             plant_pade,
             plant_margin,
             controller,
-            plant_resp,
-            ctrl_resp,
+            split_resp: OnceCell::new(),
+            measured: (bm, cm, dm, delays),
             series_resp,
-            scratch,
-        })
+            scratch: RefCell::new((
+                ResponseScratch::default(),
+                ResponseScratch::default(),
+                Mat::zeros(0, 0),
+                Mat::zeros(0, 0),
+                Mat::zeros(7, 7),
+            )),
+        };
+        if model.series_resp.is_none() {
+            model.responses();
+        }
+        Ok(model)
     }
 
     /// L(jω) with every loop open (7×7): −K(jω)·P_m(jω)·M.
@@ -366,7 +371,21 @@ impl CaseModel {
     /// K(jω) (7 demands × measured outputs); L = −K·P_m·M. Batched evaluators (the GPU
     /// backend) work from these.
     pub fn responses(&self) -> (&BlockResponse, &BlockResponse) {
-        (&self.plant_resp, &self.ctrl_resp)
+        let (plant, ctrl) = self.split_resp.get_or_init(|| {
+            let (p, c) = (&self.plant_margin.ss, &self.controller);
+            let (bm, cm, dm, delays) = &self.measured;
+            let plant =
+                BlockResponse::new(p.a.as_ref(), bm.as_ref(), cm.as_ref(), dm.as_ref(), delays);
+            let ctrl = BlockResponse::new(
+                c.a.as_ref(),
+                c.b.as_ref(),
+                c.c.as_ref(),
+                c.d.as_ref(),
+                &c.output_delay_s,
+            );
+            (plant, ctrl)
+        });
+        (plant, ctrl)
     }
 
     /// [`loop_transfer`](Self::loop_transfer) without allocating.
@@ -384,10 +403,11 @@ impl CaseModel {
 
     /// L(jω) as −K(jω)·(P_m(jω)·M), from the two responses.
     fn loop_matrix_product(&self, w: f64) -> LoopMatrix {
+        let (plant, ctrl) = self.responses();
         let mut guard = self.scratch.borrow_mut();
         let (sp, sk, pm, k, kp) = &mut *guard;
-        self.plant_resp.eval_into(w, pm, sp);
-        self.ctrl_resp.eval_into(w, k, sk);
+        plant.eval_into(w, pm, sp);
+        ctrl.eval_into(w, k, sk);
         // K·P into reused memory (the product `&K * &P` would allocate it).
         faer::linalg::matmul::matmul(
             kp.as_mut(),
@@ -1001,7 +1021,12 @@ pub fn prepare_case(
     if let Ok(p) = model.controller.poles() {
         resonances.extend(p);
     }
-    let grid = analysis_grid(
+    // The notch zeros: where a loop's gain dips and its phase turns by up to 180° within a
+    // few per cent of ω_n (a phase crossover at ~90 dB of gain margin was seen there).
+    if opts.flex_filters {
+        resonances.extend(design.filter.notch_zeros());
+    }
+    let mut grid = analysis_grid(
         opts.w_min_rad_s,
         opts.w_max_rad_s,
         opts.per_decade,
@@ -1017,6 +1042,9 @@ pub fn prepare_case(
         flex_band_rad_s: flex_lo.filter(|_| flex).map(|lo| (lo, opts.w_max_rad_s)),
         ..MarginOptions::default()
     };
+    if let Some(band) = mopts.flex_band_rad_s {
+        densify_band(&mut grid, band, FLEX_BAND_PER_DECADE.max(opts.per_decade));
+    }
     Ok(PreparedCase {
         model,
         grid,
@@ -1124,18 +1152,27 @@ fn finish_case(
     );
     let pairs = &plan.pairs;
     let mut loops = Vec::with_capacity(pairs.len());
+    let mut grid_owned = Vec::new();
     let scan_ready = grid.first().is_some_and(|&w| w.is_finite() && w > 0.0)
         && grid.windows(2).all(|p| p[0] < p[1] && p[1].is_finite());
     if scan_ready {
         // Every loop of every configuration on the grid in one pass: L(jω) once per point,
         // each configuration's loops from one factorisation; each loop's scan then reads its
         // row (no lookup per loop and point).
+        let width = pairs.len();
+        let (refined, by_point) = refine_grid(grid, width, &mut |w, out| {
+            let point = cache.point(w);
+            cache.derive_all(point, &plan, |p, v| out[p] = v);
+        });
+        grid_owned = refined;
+        let grid: &[f64] = &grid_owned;
         let n = grid.len();
         let ln_w: Vec<f64> = grid.iter().map(|w| w.ln()).collect();
-        let mut values = vec![c64::new(0.0, 0.0); pairs.len() * n];
-        for (k, &w) in grid.iter().enumerate() {
-            let point = cache.point(w);
-            cache.derive_all(point, &plan, |p, v| values[p * n + k] = v);
+        let mut values = vec![c64::new(0.0, 0.0); width * n];
+        for (k, point) in by_point.chunks_exact(width).enumerate() {
+            for (p, &v) in point.iter().enumerate() {
+                values[p * n + k] = v;
+            }
         }
         for (p, (cfg, lp, others)) in pairs.iter().enumerate() {
             let row = &values[p * n..(p + 1) * n];
@@ -1166,6 +1203,7 @@ fn finish_case(
             });
         }
     }
+    let grid: &[f64] = if scan_ready { &grid_owned } else { grid };
     let limit_cycles = match limit_cycles {
         Some((df, scan_flags)) => rcs_limit_cycles(
             df,

@@ -74,13 +74,13 @@
 //!    (reusing the searches of step 4 where they coincide, and skipping a maximum whose local
 //!    model bounds it below the best peak found).
 //!
-//! Cost, on top of one evaluation per valid grid point: typically 3–5 evaluations per refined
-//! crossing (Brent converges superlinearly from the interpolated start, and one evaluation
-//! closes the bracket to `rel_tol`), 6–8 per searched extremum, two for the flex band edges,
-//! and up to ~30 for a bracket that straddles an axis pole and is rejected (bisection onto
-//! the discontinuity). For example, a 403-point grid of a loop with twelve lightly damped
-//! structural dipoles and 17 crossings takes 97 extra evaluations (136 before the starts
-//! from the grid, the sine residual and the local-model screen).
+//! Cost, on top of one evaluation per valid grid point: typically 2–4 evaluations per refined
+//! crossing (Brent converges superlinearly from the interpolated start, and stops when the
+//! secant through its last two iterates puts the root within `rel_tol`), 6–8 per searched
+//! extremum, two for the flex band edges, and up to ~30 for a bracket that straddles an axis
+//! pole and is rejected (bisection onto the discontinuity). For example, a 389-point grid of a loop with twelve lightly damped
+//! structural dipoles and 17 crossings takes 81 extra evaluations
+//! (`many_mode_loop_matches_brute_force`).
 
 use faer::c64;
 
@@ -117,6 +117,13 @@ const EXTREMUM_LN_W_TOL: f64 = 1e-6;
 /// slope × `rel_tol`; a sign flip through a discontinuity (an axis pole, or the `±π` jump of
 /// `arg(−L)` on the positive real axis) leaves a residual of order one.
 const ROOT_ACCEPT_RESIDUAL: f64 = 1e-2;
+
+/// Longest step, in `ln ω`, over which [`refine_root`] trusts the secant through its last two
+/// iterates to estimate the distance to the root (see there). The secant slope's relative
+/// error is about `|f''/2f'|·step`; even at a ζ = 0.005 resonance, where `|f''/f'|` reaches
+/// ~1/ζ = 200, that is 1 % at this span, and the estimate is used only to decide whether the
+/// remaining error is below a tolerance of 1e-9.
+const SECANT_ACCEPT_SPAN: f64 = 1e-4;
 
 /// `(3 − √5) / 2`, the golden-section fraction.
 const GOLDEN_FRACTION: f64 = 0.381_966_011_250_105_1;
@@ -857,7 +864,12 @@ fn grid_root_estimate(residual: impl Fn(usize) -> f64, samples: &[Point], k: usi
 /// Brent's root finder (inverse quadratic interpolation and secant steps, safeguarded by
 /// bisection) on `criterion.residual` in `ln ω`, for a bracket whose residuals have opposite
 /// signs, started from `guess` (in `ln ω`, inside the bracket) when one is given. Converges
-/// to `ln_w_tol` in `ln ω`, i.e. relative in frequency. Returns `None` if the bracket does
+/// to `ln_w_tol` in `ln ω`, i.e. relative in frequency: it stops when the bracket is that
+/// narrow, or as soon as the secant through its last two iterates, less than
+/// [`SECANT_ACCEPT_SPAN`] apart, puts the root within half of it of the latest. The second
+/// test ends the usual search one evaluation earlier: from a start off by ~1e-6, one
+/// interpolation step lands within ~1e-11 of the root, and Brent's method alone would spend
+/// a step of the tolerance's size on the far side just to shrink the bracket. Returns `None` if the bracket does
 /// not hold a genuine root of this kind (see [`Criterion::accepts`]) or `L` cannot be
 /// evaluated inside it.
 fn refine_root(
@@ -960,6 +972,13 @@ fn refine_root(
             None => probe.at_ln(0.5 * (a.x + c.x))?,
         };
         fb = criterion.residual(&b);
+        // The secant through the last two iterates: over a step this short its slope is the
+        // residual's own to many digits, so it places the root `|s|` from b to first order.
+        // Within tolerance, b is the root: no further evaluation to shrink the bracket.
+        let s = fb * (b.x - a.x) / (fb - fa);
+        if (b.x - a.x).abs() <= SECANT_ACCEPT_SPAN && s.abs() <= tol {
+            return criterion.accepts(&b).then_some(b);
+        }
     }
     criterion.accepts(&b).then_some(b)
 }
@@ -1279,6 +1298,115 @@ fn summarise(
         flex_peak_freq_rad_s: flex_peak.map(|p| p.w),
         crossovers,
         evaluations,
+    }
+}
+
+/// Log density of the base grid inside the flex band (see [`densify_band`]).
+pub const FLEX_BAND_PER_DECADE: usize = 30;
+
+/// Adds log-spaced points at `per_decade` over `band` to a sorted grid (keeping it sorted and
+/// free of duplicates). The flex-band peak is a maximum, not a crossing: the limits of
+/// [`refine_grid`] bound how far a loop turns and swings between points, not how far a broad
+/// hump between two modes rises above them, and the peak search starts from the grid's local
+/// maxima. On the 10-per-decade base alone, one of 400 dispersed cases reported the lower of
+/// two nearly equal humps (0.0018 dB off).
+pub fn densify_band(grid: &mut Vec<f64>, band: (f64, f64), per_decade: usize) {
+    let (lo, hi) = band;
+    if !(lo > 0.0 && hi > lo && hi.is_finite()) || per_decade == 0 {
+        return;
+    }
+    let n = ((hi / lo).log10() * per_decade as f64).ceil().max(1.0) as usize;
+    let (ln_lo, ln_hi) = (lo.ln(), hi.ln());
+    grid.extend((1..n).map(|i| (ln_lo + (ln_hi - ln_lo) * i as f64 / n as f64).exp()));
+    grid.sort_by(f64::total_cmp);
+    grid.dedup_by(|later, earlier| (*later - *earlier).abs() <= 1e-12 * earlier.abs());
+}
+
+/// [`refine_grid`] halves an interval while some response turns by more than this between its
+/// end points (radians; 0.25 rad is 14°). It bounds how far the locus can wind between two
+/// points (the delays' winding included) and puts points where a phase crossover's bracket
+/// is narrow enough for the root estimate from the grid to start close.
+pub const GRID_MAX_TURN_RAD: f64 = 0.25;
+
+/// [`refine_grid`] halves an interval while some response's `ln|L|` changes by more than
+/// this between its end points (1 neper, 8.7 dB): a backstop for swings of the gain that come
+/// without a turn of the phase.
+pub const GRID_MAX_LN_GAIN_STEP: f64 = 1.0;
+
+/// [`refine_grid`] leaves intervals narrower than this in `ln ω` as they are (120 points per
+/// decade). It bounds the work near a discontinuity (an axis pole), and it leaves alone the
+/// clusters [`analysis_grid`] puts at lightly damped poles, whose steps are finer.
+pub const GRID_MIN_LN_STEP: f64 = std::f64::consts::LN_10 / 120.0;
+
+/// Adds points to a sorted grid until every response of a family (`width` loop responses
+/// per frequency, from `eval(ω, out)`) changes smoothly between neighbouring points: by at
+/// most [`GRID_MAX_TURN_RAD`] in angle and [`GRID_MAX_LN_GAIN_STEP`] in `ln|L|`. An interval
+/// that changes more is halved in `ln ω`, again and again, down to [`GRID_MIN_LN_STEP`].
+/// Returns the grid and its values, point-major (`values[k·width + p]`).
+///
+/// The scans find crossings by sign changes between neighbours and hidden pairs by local
+/// extrema, so what a grid must not do is let a response wind or swing between two points.
+/// Refining where the loops change, from a coarse base grid, puts the points there instead
+/// of everywhere: most of a rigid-body loop's band is smooth. Non-finite or zero values never
+/// ask for a split (there is nothing to compare).
+pub fn refine_grid(
+    base: &[f64],
+    width: usize,
+    eval: &mut dyn FnMut(f64, &mut [c64]),
+) -> (Vec<f64>, Vec<c64>) {
+    let zero = c64::new(0.0, 0.0);
+    let mut w = base.to_vec();
+    let mut v = vec![zero; base.len() * width];
+    for (k, &wk) in base.iter().enumerate() {
+        eval(wk, &mut v[k * width..(k + 1) * width]);
+    }
+    let cos_turn = GRID_MAX_TURN_RAD.cos();
+    let too_coarse = |a: &[c64], b: &[c64]| {
+        a.iter().zip(b).any(|(a, b)| {
+            let (ma, mb) = (a.norm_sqr(), b.norm_sqr());
+            if !(ma > 0.0 && mb > 0.0 && ma.is_finite() && mb.is_finite()) {
+                return false;
+            }
+            // Re(b·conj a) = |a||b|·cos(turn).
+            let dot = b.re * a.re + b.im * a.im;
+            dot < cos_turn * (ma * mb).sqrt() || 0.5 * (mb / ma).ln().abs() > GRID_MAX_LN_GAIN_STEP
+        })
+    };
+    // `open[k]`: the interval ending at point k has yet to be checked.
+    let mut open = vec![true; w.len()];
+    loop {
+        let mut split = false;
+        let mut nw = Vec::with_capacity(w.len() + w.len() / 2);
+        let mut nv = Vec::with_capacity(nw.capacity() * width);
+        let mut nopen = Vec::with_capacity(nw.capacity());
+        for k in 0..w.len() {
+            if k > 0 && open[k] {
+                let (wa, wb) = (w[k - 1], w[k]);
+                let (a, b) = (
+                    &v[(k - 1) * width..k * width],
+                    &v[k * width..(k + 1) * width],
+                );
+                if (wb / wa).ln() > 2.0 * GRID_MIN_LN_STEP && too_coarse(a, b) {
+                    let mid = (wa * wb).sqrt();
+                    nw.push(mid);
+                    let at = nv.len();
+                    nv.resize(at + width, zero);
+                    eval(mid, &mut nv[at..]);
+                    nopen.push(true);
+                    split = true;
+                }
+            }
+            nw.push(w[k]);
+            nv.extend_from_slice(&v[k * width..(k + 1) * width]);
+            // The interval ending here is new (and to be checked) only if it was just split.
+            nopen.push(k > 0 && open[k] && nw.len() >= 2 && nw[nw.len() - 2] != w[k - 1]);
+        }
+        w = nw;
+        v = nv;
+        open = nopen;
+        if !split {
+            return (w, v);
+        }
     }
 }
 
@@ -2328,6 +2456,107 @@ mod tests {
             m.crossovers.len()
         );
         assert!(extra < 60 * m.crossovers.len());
+    }
+
+    /// Margins on a grid refined by [`refine_grid`], from the loop's values on it.
+    fn margins_on_refined(l: &dyn Fn(f64) -> c64, base: &[f64]) -> (LoopMargins, Vec<f64>) {
+        let (grid, values) = refine_grid(base, 1, &mut |w, out| out[0] = l(w));
+        let ln_w: Vec<f64> = grid.iter().map(|w| w.ln()).collect();
+        let on_grid = GridResponse {
+            w: &grid,
+            ln_w: &ln_w,
+            l: &values,
+        };
+        let m = loop_margins_on_grid(on_grid, &mut |w| l(w), &MarginOptions::default());
+        (m, grid)
+    }
+
+    #[test]
+    fn a_refined_coarse_grid_finds_the_crossings_a_mode_hides_from_it() {
+        // Rigid loops through a moderately damped mode (ζ = 0.11 and 0.15, too damped for the
+        // grid's clusters) and a nearby zero pair: a pair of gain crossings, or of phase
+        // crossings, falls between two points of a 5-per-decade grid. Refined, the grid
+        // brackets every crossing that a 2-million-point scan finds, the margins have them to
+        // 1e-9, and the refinement stays local.
+        for (k, wp, zp, wz, zz) in [(5.0, 2.0, 0.11, 1.6, 0.055), (2.0, 2.0, 0.15, 2.2, 0.075)] {
+            let l = move |w: f64| {
+                let s = jw(w);
+                let num = s * s / (wz * wz) + s * (2.0 * zz / wz) + 1.0;
+                let den = s * s / (wp * wp) + s * (2.0 * zp / wp) + 1.0;
+                c64::new(k, 0.0) / (s * (s * 0.5 + 1.0)) * num / den
+            };
+            let base = analysis_grid(0.01, 300.0, 5, 0.0, &[]);
+            let reference = dense_crossings(&l, 0.01, 300.0, 2_000_000);
+            assert!(reference.len() >= 3, "{reference:?}");
+            let signs = |grid: &[f64]| {
+                let v: Vec<c64> = grid.iter().map(|&w| l(w)).collect();
+                v.windows(2)
+                    .filter(|p| {
+                        (p[0].norm() - 1.0) * (p[1].norm() - 1.0) < 0.0
+                            || (p[0].im * p[1].im < 0.0 && (p[0].re < 0.0 || p[1].re < 0.0))
+                    })
+                    .count()
+            };
+            assert!(
+                signs(&base) < reference.len(),
+                "the base grid brackets them all"
+            );
+            let (m, grid) = margins_on_refined(&l, &base);
+            assert_eq!(signs(&grid), reference.len(), "ωz = {wz}: {reference:?}");
+            assert_eq!(m.crossovers.len(), reference.len(), "{:?}", m.crossovers);
+            for (c, (kind, w)) in m.crossovers.iter().zip(&reference) {
+                assert_eq!(c.kind, *kind);
+                assert_rel("crossover", c.freq_rad_s, *w, 1e-9);
+            }
+            assert!(
+                grid.len() < 2 * base.len(),
+                "{} of {}",
+                grid.len(),
+                base.len()
+            );
+        }
+    }
+
+    #[test]
+    fn refine_grid_leaves_no_interval_that_turns_or_swings_too_far() {
+        // Two responses, one smooth and one through a ζ = 0.05 resonance and a delay: after
+        // refinement, every interval either changes by at most the limits in both or is at the
+        // finest step; the smooth one alone asks for nothing.
+        let smooth = |w: f64| c64::new(1.0, 0.0) / (jw(w) + 1.0);
+        let sharp = |w: f64| {
+            let s = jw(w);
+            let delay = c64::new((0.05 * w).cos(), -(0.05 * w).sin());
+            delay * 100.0 / (s * s + s * (2.0 * 0.05 * 10.0) + 100.0)
+        };
+        let base = analysis_grid(0.1, 100.0, 10, 0.0, &[]);
+        let (grid, _) = refine_grid(&base, 1, &mut |w, out| out[0] = smooth(w));
+        assert_eq!(grid, base);
+        let (grid, values) = refine_grid(&base, 2, &mut |w, out| {
+            out[0] = smooth(w);
+            out[1] = sharp(w);
+        });
+        assert!(grid.len() > base.len());
+        assert!(base.iter().all(|w| grid.contains(w)));
+        for k in 1..grid.len() {
+            assert!(grid[k] > grid[k - 1]);
+            let step = (grid[k] / grid[k - 1]).ln();
+            for p in 0..2 {
+                let (a, b) = (values[(k - 1) * 2 + p], values[k * 2 + p]);
+                let want = if p == 0 {
+                    smooth(grid[k])
+                } else {
+                    sharp(grid[k])
+                };
+                assert_eq!(b, want, "values belong to their frequencies");
+                let turn = (b / a).arg().abs();
+                let swing = (b.norm() / a.norm()).ln().abs();
+                assert!(
+                    (turn <= GRID_MAX_TURN_RAD && swing <= GRID_MAX_LN_GAIN_STEP)
+                        || step <= 2.0 * GRID_MIN_LN_STEP * (1.0 + 1e-9),
+                    "interval {k}: turn {turn}, swing {swing}, step {step}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -76,7 +76,8 @@ use crate::control::{
 use crate::fastresp::{BlockResponse, ResponseScratch};
 use crate::limitcycle::RcsDescribing;
 use crate::margins::{
-    analysis_grid, loop_margins, Crossover, CrossoverKind, LoopMargins, MarginOptions,
+    analysis_grid, densify_band, loop_margins_on_grid, refine_grid, Crossover, CrossoverKind,
+    GridResponse, LoopMargins, MarginOptions, FLEX_BAND_PER_DECADE,
 };
 use crate::modes::wn_zeta;
 use crate::plant::{build_plant, DelayModel, PlantError, PlantOptions};
@@ -972,6 +973,19 @@ pub fn analyze_case_z_with_df(
                 .filter(|s| s.re.is_finite()),
         );
     }
+    // The notch zeros (as in s), through the Tustin map of the discrete controller.
+    if opts.flex_filters {
+        let half = c64::new(0.5 * t, 0.0);
+        let one = c64::new(1.0, 0.0);
+        resonances.extend(
+            design
+                .filter
+                .notch_zeros()
+                .iter()
+                .map(|&s| s_equivalent((one + half * s) / (one - half * s), t))
+                .filter(|s| s.re.is_finite()),
+        );
+    }
     let w_nyq = zopts.nyquist_rad_s();
     // The grid stops just short of π/T, where tan(ωT/2) is infinite; the crossing there is
     // checked from L(−1) itself.
@@ -983,7 +997,7 @@ pub fn analyze_case_z_with_df(
     // the computational delay, the estimate's samples and one more period for the hold and
     // the sampling.
     let delay_s = zopts.input_delay_s + (zopts.estimate_delay_samples as f64 + 1.0) * t;
-    let grid = analysis_grid(
+    let mut grid = analysis_grid(
         opts.w_min_rad_s,
         w_top,
         opts.per_decade,
@@ -1002,41 +1016,62 @@ pub fn analyze_case_z_with_df(
             .map(|lo| (lo, w_top)),
         ..MarginOptions::default()
     };
+    if let Some(band) = mopts.flex_band_rad_s {
+        densify_band(&mut grid, band, FLEX_BAND_PER_DECADE.max(opts.per_decade));
+    }
     let mut index: HashMap<u64, usize, BuildHasherDefault<FreqHasher>> =
         HashMap::with_capacity_and_hasher(grid.len() * 2, Default::default());
     let mut values: Vec<LoopMatrix> = Vec::with_capacity(grid.len() * 2);
-    let mut loops = Vec::with_capacity(14);
-    for cfg in CONFIGS {
-        let closed = cfg.loops();
-        for &lp in &closed {
-            let others = cfg.others(lp);
-            let mut f = |w: f64| {
-                let k = match index.get(&w.to_bits()) {
-                    Some(&k) => k,
-                    None => {
-                        values.push(model.loop_matrix(w));
-                        index.insert(w.to_bits(), values.len() - 1);
-                        values.len() - 1
-                    }
-                };
-                schur_loop(&values[k], lp.index(), &others)
-            };
-            let mut margins = loop_margins(&mut f, &grid, &mopts);
-            if reaches_nyquist {
-                let l = f(w_nyq);
-                add_nyquist_crossing(&mut margins, w_nyq, l);
-                margins.evaluations += 1;
-            }
-            let response = opts
-                .keep_responses
-                .then(|| (grid.clone(), grid.iter().map(|&w| f(w)).collect()));
-            loops.push(LoopResult {
-                config: cfg,
-                lp,
-                margins,
-                response,
-            });
+    let mut point = |w: f64, values: &mut Vec<LoopMatrix>| match index.get(&w.to_bits()) {
+        Some(&k) => k,
+        None => {
+            values.push(model.loop_matrix(w));
+            index.insert(w.to_bits(), values.len() - 1);
+            values.len() - 1
         }
+    };
+    let pairs: Vec<(Config, LoopId, Vec<usize>)> = CONFIGS
+        .iter()
+        .flat_map(|&cfg| {
+            cfg.loops()
+                .into_iter()
+                .map(move |lp| (cfg, lp, cfg.others(lp)))
+        })
+        .collect();
+    // Every pair on the grid, refined where any of them changes fast (see `refine_grid`).
+    let (grid, by_point) = refine_grid(&grid, pairs.len(), &mut |w, out| {
+        let k = point(w, &mut values);
+        for (v, (_, lp, others)) in out.iter_mut().zip(&pairs) {
+            *v = schur_loop(&values[k], lp.index(), others);
+        }
+    });
+    let n = grid.len();
+    let ln_w: Vec<f64> = grid.iter().map(|w| w.ln()).collect();
+    let mut loops = Vec::with_capacity(pairs.len());
+    for (p, (cfg, lp, others)) in pairs.iter().enumerate() {
+        let row: Vec<c64> = (0..n).map(|k| by_point[k * pairs.len() + p]).collect();
+        let mut f = |w: f64| {
+            let k = point(w, &mut values);
+            schur_loop(&values[k], lp.index(), others)
+        };
+        let on_grid = GridResponse {
+            w: &grid,
+            ln_w: &ln_w,
+            l: &row,
+        };
+        let mut margins = loop_margins_on_grid(on_grid, &mut f, &mopts);
+        if reaches_nyquist {
+            let l = f(w_nyq);
+            add_nyquist_crossing(&mut margins, w_nyq, l);
+            margins.evaluations += 1;
+        }
+        let response = opts.keep_responses.then(|| (grid.clone(), row));
+        loops.push(LoopResult {
+            config: *cfg,
+            lp: *lp,
+            margins,
+            response,
+        });
     }
     let limit_cycles = match df {
         Some(df) => {
@@ -1050,14 +1085,7 @@ pub fn analyze_case_z_with_df(
                 &cut
             };
             let mut loop_at = |w: f64, lp: usize, others: &[usize]| {
-                let k = match index.get(&w.to_bits()) {
-                    Some(&k) => k,
-                    None => {
-                        values.push(model.loop_matrix(w));
-                        index.insert(w.to_bits(), values.len() - 1);
-                        values.len() - 1
-                    }
-                };
+                let k = point(w, &mut values);
                 schur_loop(&values[k], lp, others)
             };
             crate::analysis::rcs_limit_cycles(df, &grid, &mut loop_at, None)?

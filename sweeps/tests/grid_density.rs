@@ -1,9 +1,10 @@
-//! The default analysis grid (30 points per decade, uniform in ω where the delays turn the
-//! phase faster than that resolves, clustered at lightly damped poles) finds every crossover
-//! that a grid of eight times its log density finds, on dispersed Shuttle cases of the rigid
-//! and the full model, continuous and sampled. Coarser log grids were seen to miss phase
-//! crossovers of the RCS loops at 140–310 rad/s, where the sensor delays wind the locus; the
-//! cases here disperse those delays over the built-in sweep's ranges.
+//! The default analysis grid (a base of 10 log points per decade, uniform in ω where the
+//! delays turn the phase faster than that resolves, clustered at lightly damped poles, then
+//! refined wherever a loop turns or swings too far between neighbours) finds every crossover
+//! that a base of 240 per decade finds, on dispersed Shuttle cases of the rigid and the full
+//! model, continuous and sampled. Coarser log grids were seen to miss phase crossovers of the
+//! RCS loops at 140–310 rad/s, where the sensor delays wind the locus; the cases here
+//! disperse those delays over the built-in sweep's ranges.
 
 use disperse_engine::analysis::{analyze_case, AnalysisOptions, LoopResult};
 use disperse_engine::control::design;

@@ -26,7 +26,7 @@ pub use interconnect::{
     LoopId, ALL_LOOPS, CONFIGS,
 };
 
-use faer::{Mat, MatRef};
+use faer::{c64, Mat, MatRef};
 
 use crate::plant::{build_plant, idx, Plant, PlantError, PlantOptions};
 use crate::riccati::{lqr, RiccatiError};
@@ -95,6 +95,14 @@ pub struct FlexFilter {
 }
 
 impl FlexFilter {
+    /// The notch's zeros, s² + 2·d·w·ω_n·s + ω_n² = 0 (upper half plane first): lightly
+    /// damped (ζ = d·w), so the loops through the filter swing fast about ω_n.
+    pub fn notch_zeros(&self) -> [c64; 2] {
+        let (wn, zeta) = (self.notch_rad_s, self.notch_depth * self.notch_width);
+        let (re, im) = (-zeta * wn, wn * (1.0 - zeta * zeta).max(0.0).sqrt());
+        [c64::new(re, im), c64::new(re, -im)]
+    }
+
     /// Controllable-form (A, B, C, D) of the 4th-order filter.
     pub fn state_space(&self) -> (Mat<f64>, [f64; 4], [f64; 4], f64) {
         // Cascade: low-pass (states x1, x2 = x1') then notch (x3, x4 = x3').
