@@ -917,6 +917,19 @@ pub struct PreparedCase {
     keep_responses: bool,
 }
 
+/// Every loop of every configuration (the 14 pairs the margins cover), in [`CONFIGS`] and
+/// loop order, with the other loops of the configuration (closed around it).
+pub(crate) fn loop_pairs() -> Vec<(Config, LoopId, Vec<usize>)> {
+    CONFIGS
+        .iter()
+        .flat_map(|&cfg| {
+            cfg.loops()
+                .into_iter()
+                .map(move |lp| (cfg, lp, cfg.others(lp)))
+        })
+        .collect()
+}
+
 /// The loop/configuration pairs the limit-cycle check searches, in its order: every RCS
 /// loop of `rcs_only`, then of `blended`, with the other loops of the configuration (closed
 /// around it). A batched loci scan lists its jobs in this order.
@@ -1140,16 +1153,7 @@ fn finish_case(
     mut cache: LoopCache<'_>,
     limit_cycles: Option<(&RcsDescribing, Option<&[Vec<u8>]>)>,
 ) -> Result<CaseAnalysis, AnalysisError> {
-    let plan = DerivePlan::new(
-        CONFIGS
-            .iter()
-            .flat_map(|&cfg| {
-                cfg.loops()
-                    .into_iter()
-                    .map(move |lp| (cfg, lp, cfg.others(lp)))
-            })
-            .collect(),
-    );
+    let plan = DerivePlan::new(loop_pairs());
     let pairs = &plan.pairs;
     let mut loops = Vec::with_capacity(pairs.len());
     let mut grid_owned = Vec::new();

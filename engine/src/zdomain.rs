@@ -1030,14 +1030,7 @@ pub fn analyze_case_z_with_df(
             values.len() - 1
         }
     };
-    let pairs: Vec<(Config, LoopId, Vec<usize>)> = CONFIGS
-        .iter()
-        .flat_map(|&cfg| {
-            cfg.loops()
-                .into_iter()
-                .map(move |lp| (cfg, lp, cfg.others(lp)))
-        })
-        .collect();
+    let pairs = crate::analysis::loop_pairs();
     // Every pair on the grid, refined where any of them changes fast (see `refine_grid`).
     let (grid, by_point) = refine_grid(&grid, pairs.len(), &mut |w, out| {
         let k = point(w, &mut values);
