@@ -236,6 +236,31 @@ fn run_and_signal(
     child.wait().unwrap().code()
 }
 
+/// Starts a sweep in batches of 5 and SIGKILLs it once `done` cases are committed (at once
+/// for 0); returns the exit status, `Some(0)` when it finished first.
+fn run_and_kill_at(spec: &str, out: &Path, resume: bool, done: u64) -> Option<i32> {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_disperse"));
+    cmd.args(["sweep", spec, "--out", path_str(out), "--batch-size", "5"]);
+    if resume {
+        cmd.arg("--resume");
+    }
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while manifest_done(out) < done {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status.code();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(120), "no progress");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+    child.wait().unwrap().code()
+}
+
 #[test]
 fn killed_and_resumed_runs_equal_an_uninterrupted_run() {
     let dir = scratch("sweep-resume");
@@ -252,17 +277,12 @@ fn killed_and_resumed_runs_equal_an_uninterrupted_run() {
     let expected = dataset(&reference);
 
     let out = dir.join("killed");
-    // Kill points from before the first batch to late in the run; each resume goes on from
-    // whatever the previous kill left.
+    // Kill points from before the first batch to late in the run, set by the cases committed
+    // rather than by the clock, so a faster build or machine still gets killed mid-run; each
+    // resume goes on from whatever the previous kill left.
     let mut kills = 0;
-    for (i, ms) in [30u64, 150, 400, 700, 1000, 1500].iter().enumerate() {
-        let code = run_and_signal(
-            &spec,
-            &out,
-            i > 0,
-            Duration::from_millis(*ms),
-            libc::SIGKILL,
-        );
+    for (i, target) in [0u64, 10, 20, 30, 40].iter().enumerate() {
+        let code = run_and_kill_at(&spec, &out, i > 0, *target);
         if code == Some(0) {
             break; // finished before the kill
         }
@@ -545,13 +565,7 @@ fn a_second_writer_of_the_same_shard_is_refused_and_a_dead_ones_lock_is_taken_ov
     );
     // Killed while holding the lock: the next run takes it over and says so.
     let killed = dir.join("killed");
-    let code = run_and_signal(
-        &slow,
-        &killed,
-        false,
-        Duration::from_millis(500),
-        libc::SIGKILL,
-    );
+    let code = run_and_kill_at(&slow, &killed, false, 5);
     assert_eq!(code, None, "killed by the signal");
     let (code, err) = stderr_of(&["sweep", &slow, "--out", path_str(&killed), "--resume"]);
     assert_eq!(code, Some(0), "{err}");
