@@ -13,7 +13,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 use faer::{c64, Mat};
 
 use crate::control::{
-    closed_loop_state_matrix, controller_ss, interconnect_parts, Config, Design, LoopId, CONFIGS,
+    controller_ss, measured_part, Config, DemandSeries, Design, LoopId, MeasuredPart, CONFIGS,
 };
 use crate::fastresp::{BlockResponse, ResponseScratch};
 use crate::limitcycle::RcsDescribing;
@@ -285,11 +285,14 @@ pub struct CaseModel {
     /// Built on first use where `series_resp` serves the CPU path (only a batched backend
     /// asks for them then).
     split_resp: OnceCell<(BlockResponse, BlockResponse)>,
-    /// What `split_resp` is built from: the plant's B·M, measured C and D·M, their delays.
-    measured: (Mat<f64>, Mat<f64>, Mat<f64>, Vec<f64>),
-    /// Where no delay separates plant and controller: the series connection plant →
-    /// controller as one system (7 demands in, 7 demands out), L = −(its response). One block
-    /// solve instead of two responses and their product.
+    /// What `split_resp` is built from: `plant_margin` from the demands to the measured
+    /// outputs.
+    measured: MeasuredPart,
+    /// `plant_pade` in series with the controller: the configurations' closed-loop matrices.
+    pade_series: DemandSeries,
+    /// Where no delay separates plant and controller: that series connection's response
+    /// (7 demands in, 7 demands out), L = −(its response). One block solve instead of two
+    /// responses and their product.
     series_resp: Option<BlockResponse>,
     /// Working memory reused across frequencies (one case is analysed on one thread).
     scratch: RefCell<Scratch>,
@@ -320,32 +323,44 @@ impl CaseModel {
         po.delays = DelayModel::Pade;
         let plant_pade = build_plant(v, &po)?;
         // Without sensor delays the two delay forms give the same plant.
-        let plant_margin =
-            if opts.margin_delays == DelayModel::Exact && loop_delay_bound_s(v, opts) > 0.0 {
-                po.delays = DelayModel::Exact;
-                build_plant(v, &po)?
-            } else {
-                plant_pade.clone()
-            };
+        let exact = opts.margin_delays == DelayModel::Exact && loop_delay_bound_s(v, opts) > 0.0;
+        let plant_margin = if exact {
+            po.delays = DelayModel::Exact;
+            build_plant(v, &po)?
+        } else {
+            plant_pade.clone()
+        };
         let controller = controller_ss(design, opts.flex_filters);
-        let (rows, mix) = interconnect_parts(&plant_margin, &controller);
-        let p = &plant_margin.ss;
-        let bm = &p.b * &mix;
-        let cm = Mat::from_fn(rows.len(), p.nx(), |i, j| p.c[(rows[i], j)]);
-        let dm = Mat::from_fn(rows.len(), p.nu(), |i, j| p.d[(rows[i], j)]) * &mix;
-        let delays: Vec<f64> = rows.iter().map(|&i| p.output_delay_s[i]).collect();
-        let delay_free = delays
+        let measured = measured_part(&plant_margin, &controller);
+        let pade_series = if exact {
+            let pade = measured_part(&plant_pade, &controller);
+            DemandSeries::new(plant_pade.ss.a.as_ref(), &pade, &controller)
+        } else {
+            DemandSeries::new(plant_pade.ss.a.as_ref(), &measured, &controller)
+        };
+        let delay_free = measured
+            .delays_s
             .iter()
             .chain(&controller.output_delay_s)
             .all(|&t| t == 0.0);
-        let series_resp =
-            delay_free.then(|| series_response(p.a.as_ref(), &bm, &cm, &dm, &controller));
+        let series_resp = (delay_free && !exact).then(|| {
+            let s = &pade_series;
+            let no_delays = vec![0.0; s.c.nrows()];
+            BlockResponse::new(
+                s.a.as_ref(),
+                s.b.as_ref(),
+                s.c.as_ref(),
+                s.d.as_ref(),
+                &no_delays,
+            )
+        });
         let model = CaseModel {
             plant_pade,
             plant_margin,
             controller,
             split_resp: OnceCell::new(),
-            measured: (bm, cm, dm, delays),
+            measured,
+            pade_series,
             series_resp,
             scratch: RefCell::new((
                 ResponseScratch::default(),
@@ -373,9 +388,14 @@ impl CaseModel {
     pub fn responses(&self) -> (&BlockResponse, &BlockResponse) {
         let (plant, ctrl) = self.split_resp.get_or_init(|| {
             let (p, c) = (&self.plant_margin.ss, &self.controller);
-            let (bm, cm, dm, delays) = &self.measured;
-            let plant =
-                BlockResponse::new(p.a.as_ref(), bm.as_ref(), cm.as_ref(), dm.as_ref(), delays);
+            let m = &self.measured;
+            let plant = BlockResponse::new(
+                p.a.as_ref(),
+                m.bm.as_ref(),
+                m.cm.as_ref(),
+                m.dm.as_ref(),
+                &m.delays_s,
+            );
             let ctrl = BlockResponse::new(
                 c.a.as_ref(),
                 c.b.as_ref(),
@@ -430,54 +450,6 @@ fn negated(g: &Mat<c64>) -> LoopMatrix {
         }
     }
     l
-}
-
-/// The series connection of the plant's measured outputs (`cm`, `dm`; inputs `bm` already
-/// mixed to the 7 demands) into the controller `k`, states [plant; controller]:
-/// A = [[A_p, 0], [B_k·C_m, A_k]], B = [B_m; B_k·D_m], C = [D_k·C_m, C_k], D = D_k·D_m. Its
-/// A is block lower triangular, which the block solver finds again: the plant's blocks, then
-/// the controller's.
-fn series_response(
-    a: faer::MatRef<'_, f64>,
-    bm: &Mat<f64>,
-    cm: &Mat<f64>,
-    dm: &Mat<f64>,
-    k: &StateSpace,
-) -> BlockResponse {
-    let (np, nk) = (a.nrows(), k.nx());
-    let n = np + nk;
-    let bk_cm = &k.b * cm;
-    let bk_dm = &k.b * dm;
-    let dk_cm = &k.d * cm;
-    let a_s = Mat::from_fn(n, n, |i, j| match (i < np, j < np) {
-        (true, true) => a[(i, j)],
-        (true, false) => 0.0,
-        (false, true) => bk_cm[(i - np, j)],
-        (false, false) => k.a[(i - np, j - np)],
-    });
-    let b_s = Mat::from_fn(n, bm.ncols(), |i, j| {
-        if i < np {
-            bm[(i, j)]
-        } else {
-            bk_dm[(i - np, j)]
-        }
-    });
-    let c_s = Mat::from_fn(k.ny(), n, |i, j| {
-        if j < np {
-            dk_cm[(i, j)]
-        } else {
-            k.c[(i, j - np)]
-        }
-    });
-    let d_s = &k.d * dm;
-    let no_delays = vec![0.0; k.ny()];
-    BlockResponse::new(
-        a_s.as_ref(),
-        b_s.as_ref(),
-        c_s.as_ref(),
-        d_s.as_ref(),
-        &no_delays,
-    )
 }
 
 /// Hashes the bits of a frequency (keys are `f64::to_bits`, already well spread in their
@@ -1005,7 +977,7 @@ pub fn prepare_case(
     let mut eigen = Vec::with_capacity(3);
     for cfg in CONFIGS {
         let (plant, ctrl) = (&model.plant_pade, &model.controller);
-        let a = closed_loop_state_matrix(plant, ctrl, &cfg.loops());
+        let a = model.pade_series.closed_state_matrix(&cfg.loops());
         let n = plant.ss.nx();
         let name = |j: usize| {
             if j < n {
@@ -1292,6 +1264,36 @@ mod tests {
         let mut bad = l;
         bad[1][2] = c64::new(f64::NAN, 0.0);
         assert!(schur_loop(&bad, 0, &[1, 2]).re.is_nan());
+    }
+
+    #[test]
+    fn closed_loop_matrices_from_the_demand_series_equal_the_interconnection() {
+        // The eigenvalues come from A + B_S (I − D_SS)⁻¹ C_S of the series connection; the
+        // exported closed loops (`closed_loop`) from the interconnection's products. Same
+        // matrix, to rounding, in every configuration of both models.
+        let (_, v) = crate::vehicle::builtin("shuttle-entry").unwrap();
+        let d = crate::control::design(&v).unwrap();
+        for opts in [AnalysisOptions::rigid(&v), AnalysisOptions::default()] {
+            let model = CaseModel::new(&v, &d, &opts).unwrap();
+            for cfg in CONFIGS {
+                let loops = cfg.loops();
+                let got = model.pade_series.closed_state_matrix(&loops);
+                let want =
+                    crate::control::closed_loop(&model.plant_pade, &model.controller, &loops).a;
+                let (mut worst, mut scale) = (0.0f64, 0.0f64);
+                for j in 0..want.ncols() {
+                    for i in 0..want.nrows() {
+                        worst = worst.max((got[(i, j)] - want[(i, j)]).abs());
+                        scale = scale.max(want[(i, j)].abs());
+                    }
+                }
+                assert!(
+                    worst <= 1e-13 * scale,
+                    "{}: {worst:e} of {scale:e}",
+                    cfg.name()
+                );
+            }
+        }
     }
 
     #[test]

@@ -161,8 +161,63 @@ pub fn balance(a: &mut Mat<f64>) {
     }
 }
 
+/// Up to this size [`eigenvalues`] reduces to Hessenberg form itself ([`hessenberg_unblocked`]):
+/// the closed loops of the rigid-body model (~14 states) are too small for a blocked
+/// reduction's set-up to pay.
+const SMALL_HESSENBERG: usize = 32;
+
+/// Upper Hessenberg form of the column-major n×n `a`, in place, by Householder reflections
+/// applied one at a time from both sides (LAPACK's unblocked `dgehd2`; backward stable, like
+/// the blocked form). Entries below the subdiagonal are left zero.
+fn hessenberg_unblocked(a: &mut [f64], n: usize) {
+    debug_assert_eq!(a.len(), n * n);
+    let mut v = vec![0.0; n];
+    let mut w = vec![0.0; n];
+    for k in 0..n.saturating_sub(2) {
+        // The reflector H = I − τ·v·vᵀ that maps x = a[k+1.., k] onto α·e₁.
+        let x = &a[k * n + k + 1..(k + 1) * n];
+        let m = x.len();
+        let scale = x.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+        if x[1..].iter().all(|&v| v == 0.0) || !(scale > 0.0) {
+            continue; // already reduced (or not finite: the QR then reports it)
+        }
+        let norm = scale
+            * x.iter()
+                .map(|&v| (v / scale) * (v / scale))
+                .sum::<f64>()
+                .sqrt();
+        let x0 = x[0];
+        let alpha = if x0 >= 0.0 { -norm } else { norm };
+        let v = &mut v[..m];
+        v.copy_from_slice(x);
+        v[0] = x0 - alpha;
+        let tau = 1.0 / (alpha * (alpha - x0)); // 2 / vᵀv
+                                                // From the left, on rows k+1.. of the columns right of k (column k becomes α·e₁).
+        a[k * n + k + 1] = alpha;
+        a[k * n + k + 2..(k + 1) * n]
+            .iter_mut()
+            .for_each(|e| *e = 0.0);
+        for j in k + 1..n {
+            let col = &mut a[j * n + k + 1..(j + 1) * n];
+            let s = tau * col.iter().zip(v.iter()).map(|(c, v)| c * v).sum::<f64>();
+            col.iter_mut().zip(v.iter()).for_each(|(c, v)| *c -= s * v);
+        }
+        // From the right, on every row of columns k+1..: A ← A − τ·(A·v)·vᵀ.
+        w.iter_mut().for_each(|e| *e = 0.0);
+        for (i, &vi) in v.iter().enumerate() {
+            let col = &a[(k + 1 + i) * n..(k + 2 + i) * n];
+            w.iter_mut().zip(col).for_each(|(w, c)| *w += vi * c);
+        }
+        for (i, &vi) in v.iter().enumerate() {
+            let f = tau * vi;
+            let col = &mut a[(k + 1 + i) * n..(k + 2 + i) * n];
+            col.iter_mut().zip(w.iter()).for_each(|(c, w)| *c -= f * w);
+        }
+    }
+}
+
 /// Eigenvalues of a real square matrix by balancing ([`balance`]), Hessenberg reduction
-/// (faer's) and the unblocked Francis double-shift QR of LAPACK's `dlahqr`
+/// (faer's, or [`hessenberg_unblocked`] up to 32 states) and the unblocked Francis double-shift QR of LAPACK's `dlahqr`
 /// ([`hqr::hessenberg_eigenvalues`]), which gives up with `NoConvergence` after
 /// 30·max(10, n) iterations. faer's default path for n ≥ 75 uses aggressive early deflation,
 /// whose eigenvalue-ordering loop was seen to cycle forever on dispersed closed loops of this
@@ -188,7 +243,7 @@ pub fn eigenvalues(
     }
     let mut h = a.to_owned();
     balance(&mut h);
-    if n > 2 {
+    if n > SMALL_HESSENBERG {
         let bs = faer::linalg::qr::no_pivoting::factor::recommended_block_size::<f64>(n - 1, n - 1);
         let mut householder = Mat::<f64>::zeros(bs, n - 1);
         let params: hessenberg::HessenbergParams = faer::Auto::<f64>::auto();
@@ -207,6 +262,9 @@ pub fn eigenvalues(
     let mut flat = Vec::with_capacity(n * n);
     for j in 0..n {
         flat.extend((0..n).map(|i| h[(i, j)]));
+    }
+    if n <= SMALL_HESSENBERG {
+        hessenberg_unblocked(&mut flat, n);
     }
     let ev = hqr::hessenberg_eigenvalues(&mut flat, n).ok_or(EvdError::NoConvergence)?;
     Ok(ev

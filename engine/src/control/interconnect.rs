@@ -190,14 +190,104 @@ pub fn closed_loop(
     }
 }
 
-/// The A of [`closed_loop`] alone (states: plant, then controller), for the eigenvalues of a
-/// configuration: no input, output or name is built.
-pub fn closed_loop_state_matrix(
-    plant: &Plant,
-    ctrl: &StateSpace,
-    closed: &[crate::control::LoopId],
-) -> Mat<f64> {
-    Feedback::new(plant, ctrl, closed).state_matrix(&plant.ss, ctrl)
+/// The plant (inputs mixed from the seven demands, the outputs the controller reads) in
+/// series with the controller, broken at the seven demands: from the demands injected to the
+/// demands the controller computes, states [plant; controller]:
+/// A = [[A_p, 0], [B_k·C_m, A_k]], B = [B_p·M; B_k·D_m·M], C = [D_k·C_m, C_k], D = D_k·D_m·M.
+/// Output delays are not part of it. Where no delay separates plant and controller, the loop
+/// transfer matrix is L = −(its transfer); closing the loops S (injection = computed demand)
+/// gives the closed-loop matrix A + B_S (I − D_SS)⁻¹ C_S, the A of [`closed_loop`].
+#[derive(Debug, Clone)]
+pub struct DemandSeries {
+    pub a: Mat<f64>,
+    pub b: Mat<f64>,
+    pub c: Mat<f64>,
+    pub d: Mat<f64>,
+}
+
+impl DemandSeries {
+    /// From the plant's A and its measured part ([`measured_part`]) and the controller.
+    pub fn new(
+        a_p: faer::MatRef<'_, f64>,
+        measured: &MeasuredPart,
+        ctrl: &StateSpace,
+    ) -> DemandSeries {
+        let (bm, cm, dm) = (&measured.bm, &measured.cm, &measured.dm);
+        let (np, nk) = (a_p.nrows(), ctrl.nx());
+        let n = np + nk;
+        let bk_cm = &ctrl.b * cm;
+        let bk_dm = &ctrl.b * dm;
+        let dk_cm = &ctrl.d * cm;
+        let a = Mat::from_fn(n, n, |i, j| match (i < np, j < np) {
+            (true, true) => a_p[(i, j)],
+            (true, false) => 0.0,
+            (false, true) => bk_cm[(i - np, j)],
+            (false, false) => ctrl.a[(i - np, j - np)],
+        });
+        let b = Mat::from_fn(n, bm.ncols(), |i, j| {
+            if i < np {
+                bm[(i, j)]
+            } else {
+                bk_dm[(i - np, j)]
+            }
+        });
+        let c = Mat::from_fn(ctrl.ny(), n, |i, j| {
+            if j < np {
+                dk_cm[(i, j)]
+            } else {
+                ctrl.c[(i, j - np)]
+            }
+        });
+        let d = &ctrl.d * dm;
+        DemandSeries { a, b, c, d }
+    }
+
+    /// The closed-loop state matrix with the loops `closed` closed: A + B_S (I − D_SS)⁻¹ C_S
+    /// (the same matrix as [`closed_loop`]'s, from a rank-|S| update instead of the
+    /// interconnection's products).
+    pub fn closed_state_matrix(&self, closed: &[crate::control::LoopId]) -> Mat<f64> {
+        let s: Vec<usize> = closed.iter().map(|l| l.index()).collect();
+        let (n, k) = (self.a.nrows(), s.len());
+        let mut wc = Mat::from_fn(k, n, |r, j| self.c[(s[r], j)]);
+        if s.iter().any(|&r| s.iter().any(|&c| self.d[(r, c)] != 0.0)) {
+            let i_dss = Mat::from_fn(k, k, |r, c| f64::from(r == c) - self.d[(s[r], s[c])]);
+            wc = faer::linalg::solvers::Solve::solve(&i_dss.partial_piv_lu(), &wc);
+        }
+        let mut a = self.a.clone();
+        for j in 0..n {
+            let col = a.col_as_slice_mut(j);
+            for (r, &loop_index) in s.iter().enumerate() {
+                let f = wc[(r, j)];
+                if f != 0.0 {
+                    let b = self.b.col_as_slice(loop_index);
+                    col.iter_mut().zip(b).for_each(|(a, b)| *a += b * f);
+                }
+            }
+        }
+        a
+    }
+}
+
+/// The plant from the seven demands to the outputs the controller reads: B_p·M, C_m, D_m·M
+/// and those outputs' delays.
+#[derive(Debug, Clone)]
+pub struct MeasuredPart {
+    pub bm: Mat<f64>,
+    pub cm: Mat<f64>,
+    pub dm: Mat<f64>,
+    pub delays_s: Vec<f64>,
+}
+
+/// [`MeasuredPart`] of `plant` for the controller `ctrl`.
+pub fn measured_part(plant: &Plant, ctrl: &StateSpace) -> MeasuredPart {
+    let (rows, mix) = interconnect_parts(plant, ctrl);
+    let p = &plant.ss;
+    MeasuredPart {
+        bm: &p.b * &mix,
+        cm: Mat::from_fn(rows.len(), p.nx(), |i, j| p.c[(rows[i], j)]),
+        dm: Mat::from_fn(rows.len(), p.nu(), |i, j| p.d[(rows[i], j)]) * &mix,
+        delays_s: rows.iter().map(|&i| p.output_delay_s[i]).collect(),
+    }
 }
 
 /// What closing the loops `closed` makes of the plant input u and the measured outputs y:
@@ -280,4 +370,46 @@ pub fn open_loop_ss(
     ss.inputs = Names::new(vec![format!("{}_injected", lp.name())]);
     ss.outputs = Names::new(vec![format!("minus_{}_computed", lp.name())]);
     ss
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::linalg::solvers::Solve;
+
+    #[test]
+    fn closing_a_series_with_feedthrough_solves_the_algebraic_loop() {
+        // The Shuttle's series connections have D = 0; a made-up one with D ≠ 0 checks the
+        // (I − D_SS)⁻¹ of the update against the closed loop written with the selection S
+        // as a 7×7 diagonal: d = S·c, c = C·x + D·d, so A_cl = A + B (I − S·D)⁻¹ S·C.
+        let mut x = 0x5eedu64;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let n = 9;
+        let series = DemandSeries {
+            a: Mat::from_fn(n, n, |_, _| next()),
+            b: Mat::from_fn(n, 7, |_, _| next()),
+            c: Mat::from_fn(7, n, |_, _| next()),
+            d: Mat::from_fn(7, 7, |_, _| 0.3 * next()),
+        };
+        for cfg in CONFIGS {
+            let loops = cfg.loops();
+            let sel = Mat::from_fn(7, 7, |i, j| {
+                f64::from(i == j && loops.iter().any(|l| l.index() == i))
+            });
+            let i_sd = Mat::<f64>::identity(7, 7) - &sel * &series.d;
+            let want = &series.a + &series.b * i_sd.partial_piv_lu().solve(&sel * &series.c);
+            let got = series.closed_state_matrix(&loops);
+            for j in 0..n {
+                for i in 0..n {
+                    let err = (got[(i, j)] - want[(i, j)]).abs();
+                    assert!(err < 1e-13, "{}: ({i}, {j}) off by {err:e}", cfg.name());
+                }
+            }
+        }
+    }
 }

@@ -22,8 +22,8 @@
 mod interconnect;
 
 pub use interconnect::{
-    closed_loop, closed_loop_state_matrix, demand_mixing, interconnect_parts, open_loop_ss, Config,
-    LoopId, ALL_LOOPS, CONFIGS,
+    closed_loop, demand_mixing, interconnect_parts, measured_part, open_loop_ss, Config,
+    DemandSeries, LoopId, MeasuredPart, ALL_LOOPS, CONFIGS,
 };
 
 use faer::{c64, Mat, MatRef};

@@ -530,7 +530,19 @@ mod against_faer {
 
     #[test]
     fn random_matrices_match_faers_eigenvalues() {
-        for (n, seed) in [(3, 1), (4, 2), (7, 3), (12, 4), (40, 5), (90, 6), (165, 7)] {
+        // Up to 32 the reduction is `hessenberg_unblocked`, above it faer's blocked one.
+        for (n, seed) in [
+            (2, 10),
+            (3, 1),
+            (4, 2),
+            (7, 3),
+            (12, 4),
+            (32, 8),
+            (33, 9),
+            (40, 5),
+            (90, 6),
+            (165, 7),
+        ] {
             let a = random(n, seed);
             let got = crate::linalg::eigenvalues(a.as_ref()).unwrap();
             // Random matrices' eigenvalues are well conditioned: both solvers are backward
