@@ -413,9 +413,9 @@ impl CaseModel {
         match &self.series_resp {
             Some(series) => {
                 let mut guard = self.scratch.borrow_mut();
-                let (sp, _, _, _, kp) = &mut *guard;
-                series.eval_into(w, kp, sp);
-                negated(kp)
+                let mut l = [[c64::new(0.0, 0.0); 7]; 7];
+                series.eval_each(w, &mut guard.0, |i, j, z| l[i][j] = -z);
+                l
             }
             None => self.loop_matrix_product(w),
         }

@@ -183,6 +183,7 @@ pub struct ResponseScratch {
     mre: Vec<f64>,
     mim: Vec<f64>,
     g: Vec<f64>,
+    rot: Vec<c64>,
 }
 
 impl BlockResponse {
@@ -513,6 +514,7 @@ impl BlockResponse {
             mre: vec![0.0; self.max_k * self.max_k],
             mim: vec![0.0; self.max_k * self.max_k],
             g: vec![0.0; self.q * stride],
+            rot: Vec::with_capacity(self.p),
         }
     }
 
@@ -529,13 +531,40 @@ impl BlockResponse {
         self.eval_with(w, out, scratch, true);
     }
 
+    /// G(jω) entry by entry, delays applied: `put(i, j, G_ij)` once for every entry, for a
+    /// caller that keeps the response in its own layout (no p×m matrix in between).
+    pub fn eval_each(
+        &self,
+        w: f64,
+        scratch: &mut ResponseScratch,
+        put: impl FnMut(usize, usize, c64),
+    ) {
+        self.eval_each_with(w, scratch, true, put);
+    }
+
     /// [`Self::eval_into`], optionally without the wider-vector code path (identical results).
     fn eval_with(&self, w: f64, out: &mut Mat<c64>, scratch: &mut ResponseScratch, simd: bool) {
         if out.nrows() != self.p || out.ncols() != self.m {
             *out = Mat::zeros(self.p, self.m);
         }
+        self.eval_each_with(w, scratch, simd, |i, j, z| out[(i, j)] = z);
+    }
+
+    fn eval_each_with(
+        &self,
+        w: f64,
+        scratch: &mut ResponseScratch,
+        simd: bool,
+        mut put: impl FnMut(usize, usize, c64),
+    ) {
         if self.w == 0 {
-            return; // G has no entries
+            // G has no propagated columns: its entries (if any) are zero.
+            for i in 0..self.p {
+                for j in 0..self.m {
+                    put(i, j, c64::new(0.0, 0.0));
+                }
+            }
+            return;
         }
         let wp = self.wp;
         let stride = 2 * wp;
@@ -555,6 +584,7 @@ impl BlockResponse {
             mre,
             mim,
             g,
+            rot,
         } = scratch;
         let work = Work {
             buf: &mut buf[..self.buf_rows * stride],
@@ -572,25 +602,29 @@ impl BlockResponse {
             32 => self.propagate_dispatch::<32>(w, work, simd),
             _ => self.propagate_dispatch::<0>(w, work, simd),
         }
-
+        // The output delays' e^{−jωτᵢ}, per output row i.
+        let delayed = self.delays.iter().any(|&t| t != 0.0);
+        if delayed {
+            rot.clear();
+            rot.extend(self.delays.iter().map(|&tau| {
+                let (s, c) = (w * tau).sin_cos();
+                c64::new(c, -s)
+            }));
+        }
         for o in 0..self.q {
             let row = &g[o * stride..(o + 1) * stride];
             for k in 0..self.w {
                 let z = c64::new(row[k], row[wp + k]);
-                if self.dual {
-                    out[(k, o)] = z;
-                } else {
-                    out[(o, k)] = z;
-                }
-            }
-        }
-        for (i, &tau) in self.delays.iter().enumerate() {
-            if tau != 0.0 {
-                let (s, c) = (w * tau).sin_cos();
-                let rot = c64::new(c, -s);
-                for j in 0..self.m {
-                    out[(i, j)] *= rot;
-                }
+                let (i, j) = if self.dual { (k, o) } else { (o, k) };
+                put(
+                    i,
+                    j,
+                    if delayed && self.delays[i] != 0.0 {
+                        z * rot[i]
+                    } else {
+                        z
+                    },
+                );
             }
         }
     }

@@ -178,8 +178,8 @@ fn hessenberg_unblocked(a: &mut [f64], n: usize) {
         let x = &a[k * n + k + 1..(k + 1) * n];
         let m = x.len();
         let scale = x.iter().fold(0.0f64, |s, v| s.max(v.abs()));
-        if x[1..].iter().all(|&v| v == 0.0) || !(scale > 0.0) {
-            continue; // already reduced (or not finite: the QR then reports it)
+        if x[1..].iter().all(|&v| v == 0.0) {
+            continue; // already reduced (otherwise an entry is nonzero, and scale > 0)
         }
         let norm = scale
             * x.iter()
