@@ -52,7 +52,9 @@
 //!    relative in frequency, started from the inverse cubic through the grid samples around
 //!    the bracket. Phase roots are sought on `sin arg(−L) = −Im L/|L|`, which is smooth across
 //!    the whole real axis; a root is accepted only if the residual there is small and
-//!    `Re L < 0`, which rejects positive-axis crossings and sign flips through an axis pole.
+//!    `Re L < 0`, which rejects positive-axis crossings and sign flips through an axis pole;
+//!    once both ends of the bracket lie right of the imaginary axis, less than a quarter turn
+//!    apart, it is a positive-axis crossing and is given up there.
 //! 4. **Close pairs that the grid misses.** Two crossings between the same two grid points do
 //!    not change the sign at the grid, e.g. a lightly damped resonance whose peak barely
 //!    exceeds 0 dB between grid points, or a locus grazing the negative real axis. At every
@@ -76,7 +78,8 @@
 //!
 //! Cost, on top of one evaluation per valid grid point: typically 2–4 evaluations per refined
 //! crossing (Brent converges superlinearly from the interpolated start, and stops when the
-//! secant through its last two iterates puts the root within `rel_tol`), 6–8 per searched
+//! secant through its last two iterates puts the root within `rel_tol` of the latest, or
+//! where that secant's own root is within `rel_tol` by its error bound), 6–8 per searched
 //! extremum, two for the flex band edges, and up to ~30 for a bracket that straddles an axis
 //! pole and is rejected (bisection onto the discontinuity). For example, a 389-point grid of a loop with twelve lightly damped
 //! structural dipoles and 17 crossings takes 81 extra evaluations
@@ -124,6 +127,12 @@ const ROOT_ACCEPT_RESIDUAL: f64 = 1e-2;
 /// ~1/ζ = 200, that is 1 % at this span, and the estimate is used only to decide whether the
 /// remaining error is below a tolerance of 1e-9.
 const SECANT_ACCEPT_SPAN: f64 = 1e-4;
+
+/// Bound on the residual's `|f''/2f'|` (in `ln ω`) that [`refine_root`] assumes when it takes
+/// the secant's root without evaluating L there: a ζ = 0.005 resonance reaches about 1/ζ = 200
+/// in `|f''/f'|` (see [`SECANT_ACCEPT_SPAN`]), so the secant's root is accepted only where
+/// even that curvature would keep its error within the tolerance.
+const SECANT_MAX_CURVATURE: f64 = 100.0;
 
 /// `(3 − √5) / 2`, the golden-section fraction.
 const GOLDEN_FRACTION: f64 = 0.381_966_011_250_105_1;
@@ -869,9 +878,13 @@ fn grid_root_estimate(residual: impl Fn(usize) -> f64, samples: &[Point], k: usi
 /// [`SECANT_ACCEPT_SPAN`] apart, puts the root within half of it of the latest. The second
 /// test ends the usual search one evaluation earlier: from a start off by ~1e-6, one
 /// interpolation step lands within ~1e-11 of the root, and Brent's method alone would spend
-/// a step of the tolerance's size on the far side just to shrink the bracket. Returns `None` if the bracket does
-/// not hold a genuine root of this kind (see [`Criterion::accepts`]) or `L` cannot be
-/// evaluated inside it.
+/// a step of the tolerance's size on the far side just to shrink the bracket. Where the
+/// latest iterate is farther than that but the secant's own root is within tolerance by the
+/// secant's error bound, that root is taken, with L interpolated along the secant, instead of
+/// evaluating there. Returns `None` if the bracket does not hold a genuine root of this kind
+/// (see [`Criterion::accepts`]; a phase bracket both of whose ends are right of the imaginary
+/// axis, less than a quarter turn apart, is given up at once) or `L` cannot be evaluated
+/// inside it.
 fn refine_root(
     probe: &mut Probe<'_>,
     criterion: Criterion,
@@ -923,6 +936,15 @@ fn refine_root(
             fa = fb;
             fb = fc;
             fc = fa;
+        }
+        // Both ends of the bracket (b, c) right of the imaginary axis and less than a quarter turn
+        // apart: the sign change is the positive real axis (the sine residual's other root),
+        // never a phase crossover; give up on it without converging there.
+        if criterion == Criterion::Phase && b.l.re > 0.0 && c.l.re > 0.0 {
+            let (p, q) = (b.l, c.l);
+            if p.re * q.re + p.im * q.im > 0.0 {
+                return None;
+            }
         }
         let tol = 2.0 * f64::EPSILON * b.x.abs() + 0.5 * ln_w_tol;
         let half = 0.5 * (c.x - b.x);
@@ -976,8 +998,36 @@ fn refine_root(
         // residual's own to many digits, so it places the root `|s|` from b to first order.
         // Within tolerance, b is the root: no further evaluation to shrink the bracket.
         let s = fb * (b.x - a.x) / (fb - fa);
-        if (b.x - a.x).abs() <= SECANT_ACCEPT_SPAN && s.abs() <= tol {
-            return criterion.accepts(&b).then_some(b);
+        let span = (b.x - a.x).abs();
+        if span <= SECANT_ACCEPT_SPAN {
+            if s.abs() <= tol {
+                return criterion.accepts(&b).then_some(b);
+            }
+            // Farther, the secant's own root b − s is off by about |f''/2f'|·|s|·span (the
+            // secant method's error). Where that is within tolerance, it is the root, with L
+            // interpolated along the secant (off by as little, relatively), instead of a last
+            // evaluation there. |f''/2f'| is taken as the larger of SECANT_MAX_CURVATURE and
+            // four times its estimate over the bracket (the divided differences through a, b
+            // and the far end c), which a resonance inside the bracket raises.
+            let slope = (fb - fa) / (b.x - a.x);
+            let far_slope = (fc - fb) / (c.x - b.x);
+            let curvature = ((far_slope - slope) / (c.x - a.x) / slope).abs();
+            // Not three distinct points (c = a): no estimate, no shortcut.
+            let bound = if curvature.is_finite() {
+                SECANT_MAX_CURVATURE.max(4.0 * curvature)
+            } else {
+                f64::INFINITY
+            };
+            if s.abs() * span * bound <= tol {
+                let x = b.x - s;
+                let t = (x - b.x) / (a.x - b.x);
+                let root = Point {
+                    x,
+                    w: x.exp(),
+                    l: b.l + (a.l - b.l) * t,
+                };
+                return criterion.accepts(&root).then_some(root);
+            }
         }
     }
     criterion.accepts(&b).then_some(b)
