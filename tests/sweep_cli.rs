@@ -213,6 +213,19 @@ fn shards_run_as_separate_processes_equal_one_run_row_for_row() {
     );
 }
 
+/// A sweep of `spec` into `out` in batches of 5 (resuming if asked), output discarded.
+fn spawn_sweep(spec: &str, out: &Path, resume: bool) -> std::process::Child {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_disperse"));
+    cmd.args(["sweep", spec, "--out", path_str(out), "--batch-size", "5"]);
+    if resume {
+        cmd.arg("--resume");
+    }
+    cmd.stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
 /// Starts a sweep, lets it run for `after`, then sends `signal`; returns the exit status.
 fn run_and_signal(
     spec: &str,
@@ -221,16 +234,7 @@ fn run_and_signal(
     after: Duration,
     signal: i32,
 ) -> Option<i32> {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_disperse"));
-    cmd.args(["sweep", spec, "--out", path_str(out), "--batch-size", "5"]);
-    if resume {
-        cmd.arg("--resume");
-    }
-    let mut child = cmd
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_sweep(spec, out, resume);
     std::thread::sleep(after);
     unsafe { libc::kill(child.id() as i32, signal) };
     child.wait().unwrap().code()
@@ -239,16 +243,7 @@ fn run_and_signal(
 /// Starts a sweep in batches of 5 and SIGKILLs it once `done` cases are committed (at once
 /// for 0); returns the exit status, `Some(0)` when it finished first.
 fn run_and_kill_at(spec: &str, out: &Path, resume: bool, done: u64) -> Option<i32> {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_disperse"));
-    cmd.args(["sweep", spec, "--out", path_str(out), "--batch-size", "5"]);
-    if resume {
-        cmd.arg("--resume");
-    }
-    let mut child = cmd
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_sweep(spec, out, resume);
     let t0 = std::time::Instant::now();
     while manifest_done(out) < done {
         if let Some(status) = child.try_wait().unwrap() {

@@ -191,8 +191,9 @@ fn hessenberg_unblocked(a: &mut [f64], n: usize) {
         let v = &mut v[..m];
         v.copy_from_slice(x);
         v[0] = x0 - alpha;
-        let tau = 1.0 / (alpha * (alpha - x0)); // 2 / vᵀv
-                                                // From the left, on rows k+1.. of the columns right of k (column k becomes α·e₁).
+        // τ = 2 / vᵀv, with vᵀv = 2α(α − x₀).
+        let tau = 1.0 / (alpha * (alpha - x0));
+        // From the left, on rows k+1.. of the columns right of k (column k becomes α·e₁).
         a[k * n + k + 1] = alpha;
         a[k * n + k + 2..(k + 1) * n]
             .iter_mut()
@@ -217,12 +218,12 @@ fn hessenberg_unblocked(a: &mut [f64], n: usize) {
 }
 
 /// Eigenvalues of a real square matrix by balancing ([`balance`]), Hessenberg reduction
-/// (faer's, or [`hessenberg_unblocked`] up to 32 states) and the unblocked Francis double-shift QR of LAPACK's `dlahqr`
-/// ([`hqr::hessenberg_eigenvalues`]), which gives up with `NoConvergence` after
-/// 30·max(10, n) iterations. faer's default path for n ≥ 75 uses aggressive early deflation,
-/// whose eigenvalue-ordering loop was seen to cycle forever on dispersed closed loops of this
-/// model; a sweep must never hang on one case, so every eigenvalue problem of the engine goes
-/// through here. Non-finite entries are rejected up front.
+/// (faer's, or [`hessenberg_unblocked`] up to 32 states) and the unblocked Francis
+/// double-shift QR of LAPACK's `dlahqr` ([`hqr::hessenberg_eigenvalues`]), which gives up with
+/// `NoConvergence` after 30·max(10, n) iterations. faer's default path for n ≥ 75 uses
+/// aggressive early deflation, whose eigenvalue-ordering loop was seen to cycle forever on
+/// dispersed closed loops of this model; a sweep must never hang on one case, so every
+/// eigenvalue problem of the engine goes through here. Non-finite entries are rejected up front.
 pub fn eigenvalues(
     a: faer::MatRef<'_, f64>,
 ) -> Result<Vec<faer::c64>, faer::linalg::evd::EvdError> {

@@ -937,9 +937,9 @@ fn refine_root(
             fb = fc;
             fc = fa;
         }
-        // Both ends of the bracket (b, c) right of the imaginary axis and less than a quarter turn
-        // apart: the sign change is the positive real axis (the sine residual's other root),
-        // never a phase crossover; give up on it without converging there.
+        // Both ends of the bracket (b, c) right of the imaginary axis and less than a quarter
+        // turn apart: the sign change is the positive real axis (the sine residual's other
+        // root), never a phase crossover; give up on it without converging there.
         if criterion == Criterion::Phase && b.l.re > 0.0 && c.l.re > 0.0 {
             let (p, q) = (b.l, c.l);
             if p.re * q.re + p.im * q.im > 0.0 {
