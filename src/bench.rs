@@ -184,6 +184,7 @@ fn measure(
             "adapter": g.adapter().describe(),
             "tasks": t.tasks,
             "scan_tasks": t.scan_tasks,
+            "eigen_problems": t.eigen_problems,
             "dispatches": t.dispatches,
             "pack_s": t.pack.as_secs_f64(),
             "upload_s": t.upload.as_secs_f64(),
@@ -277,12 +278,13 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             if !args.json {
                 let t = &r["gpu"];
                 println!(
-                    "{:<5} gpu: {:.1} cases/s = {:.2}× the CPU path above; {} tasks and {} loci-scan tasks in {} dispatches: pack {:.3} s, upload {:.3} s, kernels {:.3} s, download {:.3} s, CPU stages + writing {:.3} s ({})",
+                    "{:<5} gpu: {:.1} cases/s = {:.2}× the CPU path above; {} response tasks, {} loci-scan tasks and {} eigenvalue problems in {} dispatches: pack {:.3} s, upload {:.3} s, kernels {:.3} s, download {:.3} s, CPU stages + writing {:.3} s ({})",
                     m.name(),
                     r["cases_per_s"].as_f64().unwrap_or(0.0),
                     ratio,
                     t["tasks"],
                     t["scan_tasks"],
+                    t["eigen_problems"],
                     t["dispatches"],
                     t["pack_s"].as_f64().unwrap_or(0.0),
                     t["upload_s"].as_f64().unwrap_or(0.0),

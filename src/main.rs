@@ -483,11 +483,21 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!("{}: describing functions: {e}", args.vehicle))?,
         )
     };
-    let prepared = disperse_engine::analysis::prepare_case(&v, &design, &opts)
+    let gpu = gpu_backend(args.backend)?;
+    let modelled = disperse_engine::analysis::model_case(&v, &design, &opts)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
+    // The closed-loop eigenvalues on the backend (with a GPU, there).
+    let backend: &dyn disperse_kernels::Backend = match &gpu {
+        Some(g) => &**g,
+        None => &disperse_kernels::CpuBackend,
+    };
+    let eigenvalues = backend.eigenvalues(&modelled.core_matrices().collect::<Vec<_>>())?;
+    let prepared = modelled
+        .with_eigenvalues(eigenvalues)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.vehicle))?;
     // With a GPU: L(jω) at the grid and the DF scan's columns there, and the loci scan of
     // every RCS loop from those values.
-    let (grid_values, scan_flags) = match gpu_backend(args.backend)? {
+    let (grid_values, scan_flags) = match gpu {
         Some(gpu) => {
             use disperse_kernels::Backend;
             let (plant, controller) = prepared.model.responses();

@@ -1,7 +1,7 @@
 //! The GPU backend end to end: the same Shuttle dispersion sweeps run with `--backend cpu`
 //! and `--backend gpu` give the same margins (GM within 0.05 dB, PM within 0.1°, delay margins
-//! within 0.1 %), identical eigenvalues (computed on the CPU in both) and identical
-//! limit-cycle verdicts; backend selection and its failures.
+//! within 0.1 %), the same closed-loop eigenvalues (to 1e-7 relative) and stability
+//! verdicts, and identical limit-cycle verdicts; backend selection and its failures.
 //!
 //! On a machine without a GPU the GPU backend runs on Mesa's software Vulkan (lavapipe), which
 //! `.ci/run` installs; without any Vulkan adapter with f64 shaders these tests fail and say so.
@@ -240,26 +240,84 @@ fn compare(cpu: &Path, gpu: &Path) -> String {
             assert!(d <= 1e-6, "{k:?}: limit cycle differs by {d:e} relative");
         }
     }
-    // Eigenvalues are computed on the CPU either way: bit for bit.
-    let eig = |dir: &Path| -> Vec<(u64, u64, u64)> {
-        batches(dir, "eigenvalues")
+    // Eigenvalues: the GPU's kernel runs the CPU's balancing and QR, but reduces to
+    // Hessenberg form one reflector at a time where the CPU uses faer's blocked reduction
+    // above 32 states, and the device may contract a·b + c; both are backward stable, so the
+    // eigenvalues agree to about n·ε·‖A‖ times their condition number. Seen on lavapipe: 2e-16
+    // relative (rigid) and 5e-12 (full flex). Allowed: 1e-7 relative to max(1, |λ|), room for
+    // a device that contracts every a·b + c and for the model's ill-conditioned eigenvalues
+    // (its nearly defective rigid-body modes have an eigenvector basis of condition ~10⁶).
+    // Each (case, configuration, neutral) set is paired greedily, nearest first; the counts
+    // (a real eigenvalue turning into a pair) and every stability verdict must be equal.
+    let eig = |dir: &Path| -> BTreeMap<(u64, String, bool), Vec<(f64, f64)>> {
+        let mut sets: BTreeMap<_, Vec<_>> = BTreeMap::new();
+        for b in batches(dir, "eigenvalues") {
+            for r in 0..b.num_rows() {
+                let key = (
+                    ids(&b).value(r),
+                    strs(&b, "config").value(r).to_owned(),
+                    bools(&b, "neutral").value(r),
+                );
+                let z = (f64s(&b, "re").value(r), f64s(&b, "im").value(r));
+                sets.entry(key).or_default().push(z);
+            }
+        }
+        sets
+    };
+    let (ea, eb) = (eig(cpu), eig(gpu));
+    assert_eq!(
+        ea.keys().collect::<Vec<_>>(),
+        eb.keys().collect::<Vec<_>>(),
+        "eigenvalue sets"
+    );
+    let (mut eig_worst, mut eig_equal, mut eig_count) = (0.0f64, 0usize, 0usize);
+    for (k, za) in &ea {
+        let mut left = eb[k].clone();
+        assert_eq!(za.len(), left.len(), "{k:?}: eigenvalue counts differ");
+        for &(re, im) in za {
+            let (j, d) = left
+                .iter()
+                .enumerate()
+                .map(|(j, &(r2, i2))| (j, (re - r2).hypot(im - i2)))
+                .min_by(|x, y| x.1.total_cmp(&y.1))
+                .expect("one left");
+            let rel = d / re.hypot(im).max(1.0);
+            assert!(
+                rel <= 1e-7,
+                "{k:?}: eigenvalue {re} {im:+}j differs by {rel:e}"
+            );
+            eig_worst = eig_worst.max(rel);
+            eig_equal += usize::from(d == 0.0);
+            eig_count += 1;
+            left.swap_remove(j);
+        }
+    }
+    let stable = |dir: &Path| -> Vec<(u64, [Option<bool>; 3])> {
+        batches(dir, "cases")
             .iter()
             .flat_map(|b| {
                 (0..b.num_rows())
                     .map(|r| {
+                        let v = |c: &str| {
+                            let a = bools(b, &format!("{c}_stable"));
+                            (!a.is_null(r)).then(|| a.value(r))
+                        };
                         (
                             ids(b).value(r),
-                            f64s(b, "re").value(r).to_bits(),
-                            f64s(b, "im").value(r).to_bits(),
+                            [v("aero_only"), v("rcs_only"), v("blended")],
                         )
                     })
                     .collect::<Vec<_>>()
             })
             .collect()
     };
-    assert_eq!(eig(cpu), eig(gpu), "eigenvalues differ between backends");
+    assert_eq!(
+        stable(cpu),
+        stable(gpu),
+        "stability verdicts differ between backends"
+    );
     format!(
-        "{} loop rows: worst |ΔGM low| {:.1e} dB, |ΔGM high| {:.1e} dB, |ΔPM| {:.1e}°, ΔDM {:.1e} relative, |Δflex GM| {:.1e} dB; {} of {} values bit-identical; {} limit-cycle rows ({} predicted) with identical verdicts",
+        "{} loop rows: worst |ΔGM low| {:.1e} dB, |ΔGM high| {:.1e} dB, |ΔPM| {:.1e}°, ΔDM {:.1e} relative, |Δflex GM| {:.1e} dB; {} of {} values bit-identical; {} limit-cycle rows ({} predicted) with identical verdicts; {} eigenvalues ({} bit-identical), worst {:.1e} relative, identical stability verdicts",
         a.len(),
         worst[0],
         worst[1],
@@ -269,7 +327,10 @@ fn compare(cpu: &Path, gpu: &Path) -> String {
         equal,
         5 * a.len(),
         la.len(),
-        predicted
+        predicted,
+        eig_count,
+        eig_equal,
+        eig_worst
     )
 }
 

@@ -185,20 +185,47 @@ pub fn closed_loop_matrix_eigen(
     cl_a: &Mat<f64>,
     state_name: &dyn Fn(usize) -> String,
 ) -> Result<EigenSummary, AnalysisError> {
-    let drop = neutral_states(cl_a);
-    let keep: Vec<usize> = (0..cl_a.nrows()).filter(|j| !drop.contains(j)).collect();
-    let a = Mat::from_fn(keep.len(), keep.len(), |i, j| cl_a[(keep[i], keep[j])]);
-    let ev =
-        crate::linalg::eigenvalues(a.as_ref()).map_err(|_| AnalysisError::Eigen(config.name()))?;
-    let mut s = summarise(config, ev);
-    if !drop.is_empty() {
-        let an = Mat::from_fn(drop.len(), drop.len(), |i, j| cl_a[(drop[i], drop[j])]);
-        s.neutral_eigenvalues = crate::linalg::eigenvalues(an.as_ref())
-            .map_err(|_| AnalysisError::Eigen(config.name()))?;
-        s.stable &= s.neutral_eigenvalues.iter().all(|z| z.re <= 0.0);
+    let problem = EigenProblem::new(config, cl_a, state_name);
+    let core = crate::linalg::eigenvalues(problem.core.as_ref()).ok();
+    problem.summary(core)
+}
+
+/// One configuration's closed-loop eigenvalue problem, split at its neutral states
+/// ([`neutral_states`]): the core matrix, which a batched backend may solve together with
+/// other cases' ([`ModelledCase::core_matrices`]), and the few neutral states, solved here.
+pub struct EigenProblem {
+    pub config: Config,
+    /// The closed-loop matrix without the neutral states.
+    pub core: Mat<f64>,
+    neutral: Mat<f64>,
+    neutral_states: Vec<String>,
+}
+
+impl EigenProblem {
+    pub fn new(config: Config, cl_a: &Mat<f64>, state_name: &dyn Fn(usize) -> String) -> Self {
+        let drop = neutral_states(cl_a);
+        let keep: Vec<usize> = (0..cl_a.nrows()).filter(|j| !drop.contains(j)).collect();
+        EigenProblem {
+            config,
+            core: Mat::from_fn(keep.len(), keep.len(), |i, j| cl_a[(keep[i], keep[j])]),
+            neutral: Mat::from_fn(drop.len(), drop.len(), |i, j| cl_a[(drop[i], drop[j])]),
+            neutral_states: drop.iter().map(|&j| state_name(j)).collect(),
+        }
     }
-    s.neutral_states = drop.iter().map(|&j| state_name(j)).collect();
-    Ok(s)
+
+    /// The summary from the eigenvalues of [`core`](Self::core) (`None`: they did not
+    /// converge, an error) and those of the neutral states.
+    pub fn summary(&self, core: Option<Vec<c64>>) -> Result<EigenSummary, AnalysisError> {
+        let failed = || AnalysisError::Eigen(self.config.name());
+        let mut s = summarise(self.config, core.ok_or_else(failed)?);
+        if self.neutral.nrows() > 0 {
+            s.neutral_eigenvalues =
+                crate::linalg::eigenvalues(self.neutral.as_ref()).map_err(|_| failed())?;
+            s.stable &= s.neutral_eigenvalues.iter().all(|z| z.re <= 0.0);
+        }
+        s.neutral_states = self.neutral_states.clone();
+        Ok(s)
+    }
 }
 
 /// Limit-cycle check of one RCS loop in one configuration.
@@ -973,51 +1000,73 @@ pub fn prepare_case(
     design: &Design,
     opts: &AnalysisOptions,
 ) -> Result<PreparedCase, AnalysisError> {
-    let model = CaseModel::new(v, design, opts)?;
-    let mut eigen = Vec::with_capacity(3);
-    for cfg in CONFIGS {
-        let (plant, ctrl) = (&model.plant_pade, &model.controller);
-        let a = model.pade_series.closed_state_matrix(&cfg.loops());
-        let n = plant.ss.nx();
-        let name = |j: usize| {
-            if j < n {
-                plant.ss.states[j].clone()
-            } else {
-                ctrl.states[j - n].clone()
-            }
-        };
-        eigen.push(closed_loop_matrix_eigen(cfg, &a, &name)?);
-    }
-    // Grid points cluster at every lightly damped pole: the closed-loop ones of every
-    // configuration, the open-loop flex modes (where the plant has them) and the
-    // controller's filter poles.
-    let flex = opts.plant.as_ref().map_or(v.options.flex, |p| p.flex);
-    let mut resonances: Vec<c64> = eigen
-        .iter()
-        .flat_map(|e| e.eigenvalues.iter().copied())
+    let modelled = model_case(v, design, opts)?;
+    let core = modelled
+        .core_matrices()
+        .map(|a| crate::linalg::eigenvalues(a).ok())
         .collect();
+    modelled.with_eigenvalues(core)
+}
+
+/// A case's model and its closed-loop eigenvalue problems: [`prepare_case`] up to the
+/// eigenvalues, for a backend that solves the problems of many cases in one batch. Then
+/// [`with_eigenvalues`](Self::with_eigenvalues) places the frequency grid.
+pub struct ModelledCase {
+    model: CaseModel,
+    problems: Vec<EigenProblem>,
+    /// Lightly damped poles the grid clusters at besides the closed-loop ones.
+    other_resonances: Vec<c64>,
+    w_range_rad_s: (f64, f64),
+    per_decade: usize,
+    delay_bound_s: f64,
+    mopts: MarginOptions,
+    keep_responses: bool,
+}
+
+/// [`prepare_case`]'s model and eigenvalue problems, one per configuration in [`CONFIGS`]
+/// order.
+pub fn model_case(
+    v: &Vehicle,
+    design: &Design,
+    opts: &AnalysisOptions,
+) -> Result<ModelledCase, AnalysisError> {
+    let model = CaseModel::new(v, design, opts)?;
+    let problems = CONFIGS
+        .iter()
+        .map(|&cfg| {
+            let (plant, ctrl) = (&model.plant_pade, &model.controller);
+            let a = model.pade_series.closed_state_matrix(&cfg.loops());
+            let n = plant.ss.nx();
+            let name = |j: usize| {
+                if j < n {
+                    plant.ss.states[j].clone()
+                } else {
+                    ctrl.states[j - n].clone()
+                }
+            };
+            EigenProblem::new(cfg, &a, &name)
+        })
+        .collect();
+    // Grid points cluster at every lightly damped pole: the closed-loop ones of every
+    // configuration (once known), the open-loop flex modes (where the plant has them) and
+    // the controller's filter poles.
+    let flex = opts.plant.as_ref().map_or(v.options.flex, |p| p.flex);
+    let mut other_resonances = Vec::new();
     for m in v.flex.modes.iter().filter(|_| flex) {
         let w = m.frequency_rad_s * v.flex.frequency_scale;
-        resonances.push(c64::new(
+        other_resonances.push(c64::new(
             -m.damping * w,
             w * (1.0 - m.damping * m.damping).sqrt(),
         ));
     }
     if let Ok(p) = model.controller.poles() {
-        resonances.extend(p);
+        other_resonances.extend(p);
     }
     // The notch zeros: where a loop's gain dips and its phase turns by up to 180° within a
     // few per cent of ω_n (a phase crossover at ~90 dB of gain margin was seen there).
     if opts.flex_filters {
-        resonances.extend(design.filter.notch_zeros());
+        other_resonances.extend(design.filter.notch_zeros());
     }
-    let mut grid = analysis_grid(
-        opts.w_min_rad_s,
-        opts.w_max_rad_s,
-        opts.per_decade,
-        loop_delay_bound_s(v, opts),
-        &merge_resonances(resonances),
-    );
     let flex_lo = v
         .flex
         .modes
@@ -1027,16 +1076,65 @@ pub fn prepare_case(
         flex_band_rad_s: flex_lo.filter(|_| flex).map(|lo| (lo, opts.w_max_rad_s)),
         ..MarginOptions::default()
     };
-    if let Some(band) = mopts.flex_band_rad_s {
-        densify_band(&mut grid, band, FLEX_BAND_PER_DECADE.max(opts.per_decade));
-    }
-    Ok(PreparedCase {
+    Ok(ModelledCase {
         model,
-        grid,
-        eigen,
+        problems,
+        other_resonances,
+        w_range_rad_s: (opts.w_min_rad_s, opts.w_max_rad_s),
+        per_decade: opts.per_decade,
+        delay_bound_s: loop_delay_bound_s(v, opts),
         mopts,
         keep_responses: opts.keep_responses,
     })
+}
+
+impl ModelledCase {
+    /// The core matrix of each configuration's eigenvalue problem, in [`CONFIGS`] order.
+    pub fn core_matrices(&self) -> impl Iterator<Item = faer::MatRef<'_, f64>> {
+        self.problems.iter().map(|p| p.core.as_ref())
+    }
+
+    /// The prepared case, given the eigenvalues of each [`core_matrices`](Self::core_matrices)
+    /// entry in order (`None` where they did not converge: the case fails).
+    pub fn with_eigenvalues(
+        self,
+        core: Vec<Option<Vec<c64>>>,
+    ) -> Result<PreparedCase, AnalysisError> {
+        assert_eq!(
+            core.len(),
+            self.problems.len(),
+            "one eigenvalue set per problem"
+        );
+        let eigen = self
+            .problems
+            .iter()
+            .zip(core)
+            .map(|(p, ev)| p.summary(ev))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut resonances: Vec<c64> = eigen
+            .iter()
+            .flat_map(|e| e.eigenvalues.iter().copied())
+            .collect();
+        resonances.extend_from_slice(&self.other_resonances);
+        let (w_min, w_max) = self.w_range_rad_s;
+        let mut grid = analysis_grid(
+            w_min,
+            w_max,
+            self.per_decade,
+            self.delay_bound_s,
+            &merge_resonances(resonances),
+        );
+        if let Some(band) = self.mopts.flex_band_rad_s {
+            densify_band(&mut grid, band, FLEX_BAND_PER_DECADE.max(self.per_decade));
+        }
+        Ok(PreparedCase {
+            model: self.model,
+            grid,
+            eigen,
+            mopts: self.mopts,
+            keep_responses: self.keep_responses,
+        })
+    }
 }
 
 impl PreparedCase {

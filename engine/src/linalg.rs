@@ -227,6 +227,25 @@ fn hessenberg_unblocked(a: &mut [f64], n: usize) {
 pub fn eigenvalues(
     a: faer::MatRef<'_, f64>,
 ) -> Result<Vec<faer::c64>, faer::linalg::evd::EvdError> {
+    eigenvalues_reducing(a, SMALL_HESSENBERG)
+}
+
+/// [`eigenvalues`] with the unblocked Hessenberg reduction at every size: the operations, in
+/// order, of the GPU's kernel (`kernels/shaders/eigenvalues.wgsl`), for checking it. Above
+/// 32 states it costs more than faer's blocked reduction (357 M instructions per full flex
+/// case against 309 M), so the CPU path does not use it there.
+pub fn eigenvalues_unblocked(
+    a: faer::MatRef<'_, f64>,
+) -> Result<Vec<faer::c64>, faer::linalg::evd::EvdError> {
+    eigenvalues_reducing(a, usize::MAX)
+}
+
+/// [`eigenvalues`], reducing to Hessenberg form with [`hessenberg_unblocked`] up to
+/// `unblocked_up_to` states and with faer's blocked reduction above.
+fn eigenvalues_reducing(
+    a: faer::MatRef<'_, f64>,
+    unblocked_up_to: usize,
+) -> Result<Vec<faer::c64>, faer::linalg::evd::EvdError> {
     use faer::dyn_stack::{MemBuffer, MemStack};
     use faer::linalg::evd::{hessenberg, EvdError};
     use faer::{Par, Spec};
@@ -244,7 +263,7 @@ pub fn eigenvalues(
     }
     let mut h = a.to_owned();
     balance(&mut h);
-    if n > SMALL_HESSENBERG {
+    if n > unblocked_up_to {
         let bs = faer::linalg::qr::no_pivoting::factor::recommended_block_size::<f64>(n - 1, n - 1);
         let mut householder = Mat::<f64>::zeros(bs, n - 1);
         let params: hessenberg::HessenbergParams = faer::Auto::<f64>::auto();
@@ -264,7 +283,7 @@ pub fn eigenvalues(
     for j in 0..n {
         flat.extend((0..n).map(|i| h[(i, j)]));
     }
-    if n <= SMALL_HESSENBERG {
+    if n <= unblocked_up_to {
         hessenberg_unblocked(&mut flat, n);
     }
     let ev = hqr::hessenberg_eigenvalues(&mut flat, n).ok_or(EvdError::NoConvergence)?;

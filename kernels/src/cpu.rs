@@ -1,4 +1,5 @@
-//! The CPU backend: each job on one rayon task, through the engine's own evaluator.
+//! The CPU backend: each job on one rayon task, through the engine's own evaluator (and
+//! eigenvalue solver).
 
 use disperse_engine::analysis::LoopMatrix;
 use disperse_engine::fastresp::ResponseScratch;
@@ -24,6 +25,15 @@ impl Backend for CpuBackend {
     }
     fn scan_flags(&self, jobs: &[ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {
         Ok(jobs.par_iter().map(|j| j.scan.exact_flags(j.l)).collect())
+    }
+    fn eigenvalues(
+        &self,
+        matrices: &[faer::MatRef<'_, f64>],
+    ) -> Result<Vec<Option<Vec<c64>>>, BackendError> {
+        Ok(matrices
+            .par_iter()
+            .map(|a| disperse_engine::linalg::eigenvalues(*a).ok())
+            .collect())
     }
     fn name(&self) -> &'static str {
         "cpu"

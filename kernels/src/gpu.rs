@@ -12,6 +12,7 @@ use crate::{Backend, BackendError, ResponseJob};
 
 const SHADER: &str = include_str!("../shaders/loop_response.wgsl");
 const SCAN_SHADER: &str = include_str!("../shaders/df_scan.wgsl");
+const EIGEN_SHADER: &str = include_str!("../shaders/eigenvalues.wgsl");
 const WORKGROUP: u32 = 64;
 /// f64 per task of output: 7×7 complex.
 const OUT_PER_TASK: usize = 98;
@@ -66,6 +67,8 @@ pub struct GpuTimings {
     pub tasks: u64,
     /// (RCS loop, block of scan rows) invocations of the loci scan.
     pub scan_tasks: u64,
+    /// Matrices whose eigenvalues were computed.
+    pub eigen_problems: u64,
     pub dispatches: u64,
 }
 
@@ -77,6 +80,7 @@ impl std::ops::AddAssign for GpuTimings {
         self.download += t.download;
         self.tasks += t.tasks;
         self.scan_tasks += t.scan_tasks;
+        self.eigen_problems += t.eigen_problems;
         self.dispatches += t.dispatches;
     }
 }
@@ -88,7 +92,12 @@ pub struct GpuBackend {
     pipeline: wgpu::ComputePipeline,
     /// The describing-function loci scan (`shaders/df_scan.wgsl`, see `gpu_scan`).
     pub(crate) scan_pipeline: wgpu::ComputePipeline,
+    /// Closed-loop eigenvalues (`shaders/eigenvalues.wgsl`, see `gpu_eigen`).
+    pub(crate) eigen_pipeline: wgpu::ComputePipeline,
     adapter: AdapterSummary,
+    /// A software adapter (Mesa's llvmpipe), whose invocations run a limited number of loop
+    /// iterations (see `gpu_eigen`).
+    pub(crate) software: bool,
     /// Largest storage binding, bytes.
     pub(crate) max_binding: u64,
     pub(crate) timings: Mutex<GpuTimings>,
@@ -151,6 +160,7 @@ impl GpuBackend {
             return Err(BackendError::NoAdapter(found));
         };
         let summary = AdapterSummary::of(&adapter.get_info());
+        let software = adapter.get_info().device_type == wgpu::DeviceType::Cpu;
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("disperse"),
@@ -186,6 +196,7 @@ impl GpuBackend {
         };
         let pipeline = compile("loop_response.wgsl", SHADER)?;
         let scan_pipeline = compile("df_scan.wgsl", SCAN_SHADER)?;
+        let eigen_pipeline = compile("eigenvalues.wgsl", EIGEN_SHADER)?;
         let max_binding = limits
             .max_storage_buffer_binding_size
             .min(limits.max_buffer_size);
@@ -194,7 +205,9 @@ impl GpuBackend {
             queue,
             pipeline,
             scan_pipeline,
+            eigen_pipeline,
             adapter: summary,
+            software,
             max_binding,
             timings: Mutex::new(GpuTimings::default()),
         })
@@ -313,8 +326,8 @@ impl GpuBackend {
             })
     }
 
-    /// The storage buffer a shader writes its results to and the mappable one they are copied
-    /// to, `size` bytes each.
+    /// The storage buffer a shader writes its results to (and the host may fill first) and
+    /// the mappable one they are copied to, `size` bytes each.
     pub(crate) fn result_buffers(&self, label: &str, size: u64) -> (wgpu::Buffer, wgpu::Buffer) {
         let buffer = |label: String, usage| {
             self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -327,7 +340,9 @@ impl GpuBackend {
         (
             buffer(
                 label.to_owned(),
-                wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
             ),
             buffer(
                 format!("{label} readback"),
@@ -390,12 +405,31 @@ impl GpuBackend {
             pass.dispatch_workgroups(d.workgroups, 1, 1);
         }
         enc.copy_buffer_to_buffer(d.out, 0, d.readback, 0, d.bytes);
+        self.submit_and_read(enc, d.readback, d.bytes, |view| {
+            t.kernels += t1.elapsed();
+            let t2 = Instant::now();
+            read(view);
+            t.download += t2.elapsed();
+        })?;
+        t.dispatches += 1;
+        Ok(())
+    }
+
+    /// Submits `enc`, waits for it, and hands the first `bytes` of `readback` (which `enc`
+    /// fills) to `read`.
+    pub(crate) fn submit_and_read(
+        &self,
+        enc: wgpu::CommandEncoder,
+        readback: &wgpu::Buffer,
+        bytes: u64,
+        read: impl FnOnce(&[u8]),
+    ) -> Result<(), BackendError> {
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         self.queue.submit([enc.finish()]);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(BackendError::Execution(e.to_string()));
         }
-        let slice = d.readback.slice(0..d.bytes);
+        let slice = readback.slice(0..bytes);
         let (tx, rx) = std::sync::mpsc::channel();
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
@@ -403,8 +437,6 @@ impl GpuBackend {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| BackendError::Execution(e.to_string()))?;
-        t.kernels += t1.elapsed();
-        let t2 = Instant::now();
         rx.recv()
             .map_err(|e| BackendError::Execution(e.to_string()))?
             .map_err(|e| BackendError::Execution(format!("reading results back: {e}")))?;
@@ -414,9 +446,7 @@ impl GpuBackend {
                 .map_err(|e| BackendError::Execution(format!("reading results back: {e}")))?;
             read(&view);
         }
-        d.readback.unmap();
-        t.download += t2.elapsed();
-        t.dispatches += 1;
+        readback.unmap();
         Ok(())
     }
 }
@@ -460,6 +490,12 @@ impl Backend for GpuBackend {
     }
     fn scan_flags(&self, jobs: &[crate::ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {
         self.scan_flags_gpu(jobs)
+    }
+    fn eigenvalues(
+        &self,
+        matrices: &[faer::MatRef<'_, f64>],
+    ) -> Result<Vec<Option<Vec<c64>>>, BackendError> {
+        self.eigenvalues_gpu(matrices)
     }
     fn name(&self) -> &'static str {
         "gpu"

@@ -1,17 +1,23 @@
 //! Batched numeric stages of disperse behind one [`Backend`] trait: a rayon [`CpuBackend`]
 //! and a wgpu [`GpuBackend`] (WGSL in `kernels/shaders/`), same inputs, same outputs.
 //!
-//! The batched stage is the loop-transfer frequency response: for each case of a batch,
-//! L(jω) = −K(jω)·P(jω) (7×7, every loop open) at every frequency the case's analysis reads
-//! on a fixed list: its analysis grid and, with the describing-function check, the columns of
-//! the limit-cycle scan ([`disperse_engine::analysis::PreparedCase::response_frequencies`]).
-//! The second is the describing-function loci scan: for every RCS loop of a batch, L·N at
-//! every node of the scan grid (1000 amplitudes × 64 frequencies), reduced to the blocks of
-//! the grid where the limit-cycle search can find anything
-//! ([`disperse_engine::describing::ScanDf::exact_flags`]). The stages before them (model
-//! build, closed-loop eigenvalues, the grid) and after them (crossover refinement, margins,
-//! the limit-cycle search in the flagged blocks) stay on the CPU, one case per rayon task;
-//! see `disperse_sweeps::runner` for how a sweep pipelines them.
+//! The batched stages, in the order a case meets them:
+//! 1. the closed-loop eigenvalues: the core matrix of each configuration's eigenvalue
+//!    problem ([`disperse_engine::analysis::ModelledCase::core_matrices`], ~165 states on the
+//!    full flex model), balanced, reduced and solved by double-shift QR;
+//! 2. the loop-transfer frequency response: for each case of a batch, L(jω) = −K(jω)·P(jω)
+//!    (7×7, every loop open) at every frequency the case's analysis reads on a fixed list:
+//!    its analysis grid (placed with the eigenvalues) and, with the describing-function
+//!    check, the columns of the limit-cycle scan
+//!    ([`disperse_engine::analysis::PreparedCase::response_frequencies`]);
+//! 3. the describing-function loci scan: for every RCS loop of a batch, L·N at every node of
+//!    the scan grid (1000 amplitudes × 64 frequencies), reduced to the blocks of the grid
+//!    where the limit-cycle search can find anything
+//!    ([`disperse_engine::describing::ScanDf::exact_flags`]).
+//!
+//! The stages around them (model build, the grid; crossover refinement, margins, the
+//! limit-cycle search in the flagged blocks) stay on the CPU, one case per rayon task; see
+//! `disperse_sweeps::runner` for how a sweep pipelines them.
 
 use std::fmt;
 
@@ -23,6 +29,7 @@ use faer::c64;
 
 mod cpu;
 mod gpu;
+mod gpu_eigen;
 mod gpu_scan;
 
 pub use cpu::CpuBackend;
@@ -45,7 +52,8 @@ pub struct ScanJob<'a> {
     pub l: &'a [c64],
 }
 
-/// A batched evaluator of L(jω) and of the describing-function loci scan.
+/// A batched evaluator of L(jω), of the describing-function loci scan and of closed-loop
+/// eigenvalues.
 pub trait Backend: Send + Sync {
     /// L(jω) of every job at every point of its grid, in order.
     fn loop_responses(
@@ -54,6 +62,13 @@ pub trait Backend: Send + Sync {
     ) -> Result<Vec<Vec<LoopMatrix>>, BackendError>;
     /// The block flags of every job ([`ScanDf::exact_flags`]), in order.
     fn scan_flags(&self, jobs: &[ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError>;
+    /// The eigenvalues of every (square) matrix, in order, each in the order
+    /// [`disperse_engine::linalg::eigenvalues`] gives them; `None` where that fails (an entry
+    /// not finite, or the QR not converging).
+    fn eigenvalues(
+        &self,
+        matrices: &[faer::MatRef<'_, f64>],
+    ) -> Result<Vec<Option<Vec<c64>>>, BackendError>;
     /// `cpu` or `gpu`.
     fn name(&self) -> &'static str;
     /// What it runs on, for logs and the manifest (the adapter, or the thread count).

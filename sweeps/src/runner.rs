@@ -4,9 +4,9 @@
 //! Batches are analysed one after another, the cases of a batch in parallel on rayon (one
 //! case per task, single-threaded linear algebra inside it), while a writer thread turns the
 //! previous batch into Parquet parts and rewrites the manifest. At most two batches are held
-//! in memory, whatever the size of the sweep. With a GPU backend, a batch's frequency
-//! responses are computed on the GPU between a parallel prepare and a parallel finish stage
-//! (double-buffered over sub-batches; see `analyse_batch_gpu`).
+//! in memory, whatever the size of the sweep. With a GPU backend, a batch's closed-loop
+//! eigenvalues and frequency responses are computed on the GPU between parallel stages on the
+//! CPU (double-buffered over sub-batches; see `analyse_batch_gpu`).
 //!
 //! A batch's part files have fixed names, and the manifest, rewritten atomically after each
 //! batch, lists the batches that are complete. After a kill at any moment, `--resume` keeps
@@ -25,7 +25,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use disperse_engine::analysis::{
-    analyze_case_with_df, prepare_case, AnalysisOptions, CaseAnalysis, PreparedCase,
+    analyze_case_with_df, model_case, AnalysisOptions, CaseAnalysis, ModelledCase, PreparedCase,
 };
 use disperse_engine::control::{design, Design};
 use disperse_engine::input::{Doc, InputError};
@@ -434,9 +434,11 @@ type PreparedRow = (
     f64,
 );
 
-/// A batch with its frequency responses on the GPU: every case prepared on the pool (model,
-/// eigenvalues, grid), L(jω) on all their grids in backend calls, then each case finished on
-/// the pool (margins, refinement, limit cycles). Results equal the CPU path's to rounding.
+/// A batch with its closed-loop eigenvalues and frequency responses on the GPU: every case's
+/// model and eigenvalue problems built on the pool, their eigenvalues in one backend call, the
+/// grid they place on the pool, L(jω) on all the grids in backend calls, then each case
+/// finished on the pool (margins, refinement, limit cycles). Results equal the CPU path's to
+/// rounding.
 ///
 /// Double-buffered: the batch is cut into [`GPU_STAGES`] sub-batches; while a thread waits on
 /// the GPU for sub-batch i, the pool prepares i + 1 and finishes i − 1.
@@ -449,21 +451,60 @@ fn analyse_batch_gpu(
     ids: &[u64],
 ) -> Result<Vec<(CaseRecord, f64)>, RunError> {
     use disperse_kernels::{Backend, ResponseJob};
-    let prepare = |ids: &[u64]| -> Vec<PreparedRow> {
-        pool.install(|| {
+    // Model and eigenvalue problems on the pool, every case's eigenvalues in one GPU call,
+    // then the grid they place on the pool.
+    let prepare = |ids: &[u64]| -> Result<Vec<PreparedRow>, RunError> {
+        type Modelled = Result<(ModelledCase, Option<Arc<RcsDescribing>>), String>;
+        let modelled: Vec<(u64, Vec<f64>, Modelled, f64)> = pool.install(|| {
             ids.par_iter()
                 .map(|&k| {
                     let t0 = Instant::now();
                     let values = sweep.plan.values(k);
-                    let p = guarded(|| {
+                    let m = guarded(|| {
                         let (v, opts, tables) = case_inputs(sweep, df, k, &values)?;
-                        let p = prepare_case(&v, design, &opts).map_err(|e| e.to_string())?;
-                        Ok((p, tables))
+                        let m = model_case(&v, design, &opts).map_err(|e| e.to_string())?;
+                        Ok((m, tables))
                     });
-                    (k, values, p, t0.elapsed().as_secs_f64())
+                    (k, values, m, t0.elapsed().as_secs_f64())
                 })
                 .collect()
-        })
+        });
+        let t0 = Instant::now();
+        let matrices: Vec<_> = modelled
+            .iter()
+            .filter_map(|(_, _, m, _)| m.as_ref().ok())
+            .flat_map(|(m, _)| m.core_matrices())
+            .collect();
+        let mut eigenvalues = gpu.eigenvalues(&matrices)?.into_iter();
+        drop(matrices);
+        let share = t0.elapsed().as_secs_f64() / modelled.len().max(1) as f64;
+        let inputs: Vec<_> = modelled
+            .into_iter()
+            .map(|(k, values, m, secs)| {
+                let ev: Option<Vec<_>> = m.as_ref().ok().map(|(m, _)| {
+                    m.core_matrices()
+                        .map(|_| eigenvalues.next().expect("one result per matrix"))
+                        .collect()
+                });
+                (k, values, m, ev, secs)
+            })
+            .collect();
+        Ok(pool.install(|| {
+            inputs
+                .into_par_iter()
+                .map(|(k, values, m, ev, secs)| {
+                    let t0 = Instant::now();
+                    let p = m.and_then(|(m, tables)| {
+                        guarded(|| {
+                            let ev = ev.expect("eigenvalues of every modelled case");
+                            let p = m.with_eigenvalues(ev).map_err(|e| e.to_string())?;
+                            Ok((p, tables))
+                        })
+                    });
+                    (k, values, p, secs + share + t0.elapsed().as_secs_f64())
+                })
+                .collect()
+        }))
     };
     let finish = |rows: Vec<PreparedRow>,
                   responses: Vec<Vec<disperse_engine::analysis::LoopMatrix>>,
@@ -532,7 +573,7 @@ fn analyse_batch_gpu(
     };
     let chunks: Vec<&[u64]> = ids.chunks(ids.len().div_ceil(GPU_STAGES).max(1)).collect();
     let mut out = Vec::with_capacity(ids.len());
-    let mut current = chunks.first().map(|c| prepare(c));
+    let mut current = chunks.first().map(|c| prepare(c)).transpose()?;
     let mut previous: Option<(Vec<PreparedRow>, Vec<Vec<_>>, f64)> = None;
     for i in 0..chunks.len() {
         let rows = current.take().expect("prepared sub-batch");
@@ -561,7 +602,7 @@ fn analyse_batch_gpu(
                 gpu.loop_responses(&jobs)
                     .map(|r| (r, t0.elapsed().as_secs_f64()))
             });
-            let next = chunks.get(i + 1).map(|c| prepare(c));
+            let next = chunks.get(i + 1).map(|c| prepare(c)).transpose();
             let finished = previous.take().map(|(r, l, s)| finish(r, l, s));
             let responses = on_gpu
                 .join()
@@ -574,7 +615,7 @@ fn analyse_batch_gpu(
         }
         let (responses, gpu_s) = responses?;
         previous = Some((rows, responses, gpu_s));
-        current = next;
+        current = next?;
     }
     if let Some((r, l, s)) = previous {
         out.extend(finish(r, l, s)?);

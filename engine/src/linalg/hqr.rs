@@ -17,6 +17,23 @@ const ULP: f64 = f64::EPSILON;
 const SAFMIN: f64 = f64::MIN_POSITIVE;
 /// Iterations without a deflation between exceptional shifts.
 const KEXSH: usize = 10;
+/// `dlanv2`'s scaling bound base^int(log(safmin/eps)/log(base)/2) = 2⁻⁴⁸⁵ (a literal, as in
+/// the GPU's copy of this algorithm, `kernels/shaders/eigenvalues.wgsl`; tested against the
+/// formula).
+pub const SAFMN2: f64 = 1.0010415475915505e-146;
+
+/// √(x² + y²) without destructive overflow or underflow: LAPACK's `dlapy2`, which `dlarfg`
+/// and `dlanv2` call (rather than libm's `hypot`, whose last bit differs and which a GPU
+/// kernel cannot call).
+pub fn lapy2(x: f64, y: f64) -> f64 {
+    let (xa, ya) = (x.abs(), y.abs());
+    let (w, z) = (xa.max(ya), xa.min(ya));
+    if z == 0.0 || w > f64::MAX {
+        w
+    } else {
+        w * (1.0 + (z / w) * (z / w)).sqrt()
+    }
+}
 
 /// Eigenvalues `(re, im)` of the upper Hessenberg `h` (n×n, column-major; entries below the
 /// subdiagonal are ignored and overwritten). Complex pairs come out consecutively, positive
@@ -297,12 +314,12 @@ fn reflector(n: usize, v: &mut [f64; 3]) -> f64 {
     }
     let mut alpha = v[0];
     // ‖(α, v₁, v₂)‖ by one square root where the squares cannot overflow or underflow
-    // (`hypot` twice costs several times more; this runs once per bulge step).
+    // (`lapy2` twice costs several times more; this runs once per bulge step).
     let m = alpha.abs().max(v[1].abs()).max(tail.abs());
     let norm = if m > 1e-150 && m < 1e150 {
         (alpha * alpha + v[1] * v[1] + tail * tail).sqrt()
     } else {
-        alpha.hypot(v[1].hypot(tail))
+        lapy2(alpha, lapy2(v[1], tail))
     };
     let mut beta = -norm.copysign(alpha);
     let safmin = SAFMIN / ULP;
@@ -318,8 +335,12 @@ fn reflector(n: usize, v: &mut [f64; 3]) -> f64 {
             beta *= rsafmn;
             alpha *= rsafmn;
         }
-        let xnorm = if n == 2 { v[1].abs() } else { v[1].hypot(v[2]) };
-        beta = -alpha.hypot(xnorm).copysign(alpha);
+        let xnorm = if n == 2 {
+            v[1].abs()
+        } else {
+            lapy2(v[1], v[2])
+        };
+        beta = -lapy2(alpha, xnorm).copysign(alpha);
     }
     let tau = (beta - alpha) / beta;
     let scal = 1.0 / (alpha - beta);
@@ -339,8 +360,7 @@ fn reflector(n: usize, v: &mut [f64; 3]) -> f64 {
 fn standardised_2x2(mut a: f64, mut b: f64, mut c: f64, mut d: f64) -> [(f64, f64); 2] {
     const MULTPL: f64 = 4.0;
     let eps = ULP;
-    // base^int(log(safmin/eps)/log(base)/2) with base 2.
-    let safmn2 = 2f64.powi(((SAFMIN / eps).ln() / 2f64.ln() / 2.0) as i32);
+    let safmn2 = SAFMN2;
     let safmx2 = 1.0 / safmn2;
     let sign = |x: f64| 1f64.copysign(x);
     if c == 0.0 {
@@ -385,7 +405,7 @@ fn standardised_2x2(mut a: f64, mut b: f64, mut c: f64, mut d: f64) -> [(f64, f6
                 break;
             }
             p = 0.5 * temp;
-            let tau = sigma.hypot(temp);
+            let tau = lapy2(sigma, temp);
             let cs = (0.5 * (1.0 + sigma.abs() / tau)).sqrt();
             let sn = -(p / (tau * cs)) * sign(sigma);
             // [aa bb; cc dd] = [a b; c d]·[cs −sn; sn cs]
@@ -429,6 +449,30 @@ fn standardised_2x2(mut a: f64, mut b: f64, mut c: f64, mut d: f64) -> [(f64, f6
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_scaling_bound_is_lapacks() {
+        let e = ((SAFMIN / ULP).ln() / 2f64.ln() / 2.0) as i32;
+        assert_eq!(SAFMN2, 2f64.powi(e));
+        assert_eq!(
+            1.0 / SAFMN2,
+            9.989595361011175e145,
+            "the GPU kernel's SAFMX2"
+        );
+    }
+
+    #[test]
+    fn lapy2_is_the_hypotenuse_without_overflow() {
+        assert_eq!(lapy2(3.0, -4.0), 5.0);
+        assert_eq!(lapy2(0.0, -2.0), 2.0);
+        assert_eq!(lapy2(1e300, 1e300), 1e300 * 2f64.sqrt());
+        assert!((lapy2(1e-300, 1e-300) / 1e-300 - 2f64.sqrt()).abs() < 1e-15);
+        for (x, y) in [(0.3, 0.7), (1e-5, 2.0), (-7.5, 1e3)] {
+            assert!(
+                (lapy2(x, y) - f64::hypot(x, y)).abs() <= 2.0 * f64::EPSILON * f64::hypot(x, y)
+            );
+        }
+    }
 
     #[test]
     fn two_by_two_blocks_give_their_eigenvalues() {
