@@ -32,8 +32,8 @@ pub struct BenchArgs {
     pub rss: Vec<u64>,
     #[arg(long)]
     pub json: bool,
-    /// Backend: with a GPU (auto finding one, or gpu), each model is measured on the CPU
-    /// path and on the GPU, in this run, with the GPU's time split.
+    /// Backend: with a GPU (auto finding one, gpu or gpu-f32), each model is measured on the
+    /// CPU path and on the GPU, in this run, with the GPU's time split.
     #[arg(long, default_value = "auto")]
     pub backend: disperse_kernels::BackendChoice,
     /// With z, each model is also measured as a sampled-data (z-domain) sweep of the same

@@ -118,7 +118,8 @@ struct AnalyzeArgs {
     per_decade: usize,
     #[command(flatten)]
     z: zdomain::DomainArgs,
-    /// Backend for the frequency responses (auto, cpu, gpu; see `disperse sweep --help`).
+    /// Backend for the eigenvalues and frequency responses (auto, cpu, gpu, gpu-f32; see
+    /// `disperse sweep --help`).
     #[arg(long, default_value = "auto")]
     backend: disperse_kernels::BackendChoice,
 }
@@ -208,7 +209,7 @@ pub(crate) fn gpu_backend(
     Ok(match selected {
         disperse_kernels::Selected::Cpu => None,
         disperse_kernels::Selected::Gpu(g) => {
-            if choice == disperse_kernels::BackendChoice::Gpu {
+            if choice != disperse_kernels::BackendChoice::Auto {
                 eprintln!("disperse: backend: gpu ({})", g.adapter().describe());
             }
             Some(std::sync::Arc::new(*g))
@@ -506,6 +507,7 @@ fn analyze(args: &AnalyzeArgs) -> Result<()> {
                 plant,
                 controller,
                 grid: &frequencies,
+                f64_from: prepared.grid.len(),
             };
             let values = gpu.loop_responses(&[job])?.pop();
             let flags = match (&df, &values) {

@@ -35,9 +35,10 @@ pub struct SweepArgs {
     /// Worker threads (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Compute backend for the frequency responses: auto (a hardware GPU adapter if
-    /// present, else the CPU), cpu, or gpu (any adapter with f64 shaders, software ones
-    /// included; an error if there is none).
+    /// Compute backend for the closed-loop eigenvalues and the frequency responses: auto (a
+    /// hardware GPU adapter with f64 shaders if present, else the CPU), cpu, gpu (any adapter
+    /// with f64 shaders, software ones included; an error if there is none), or gpu-f32 (any
+    /// adapter, the responses in f32 and the eigenvalues and loci scan on the CPU).
     #[arg(long, default_value = "auto")]
     pub backend: disperse_kernels::BackendChoice,
     /// Print the summary as JSON.
@@ -191,24 +192,25 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
         RunError::Input(e) => anyhow::Error::new(BadInput(e)),
         other => anyhow::Error::new(other),
     })?;
-    let gpu =
-        if sweep.spec.analysis.domain == disperse_sweeps::spec::TimeDomain::Z {
-            // The GPU kernels evaluate continuous responses; the sampled loop is CPU work.
-            match args.backend {
-                disperse_kernels::BackendChoice::Gpu => return Err(crate::flag_error(
+    let gpu = if sweep.spec.analysis.domain == disperse_sweeps::spec::TimeDomain::Z {
+        // The GPU kernels evaluate continuous responses; the sampled loop is CPU work.
+        match args.backend {
+                c @ (disperse_kernels::BackendChoice::Gpu
+                | disperse_kernels::BackendChoice::GpuF32) => return Err(crate::flag_error(
                     "--backend",
-                    "gpu: the z-domain analysis ([analysis] domain = \"z\") runs on the CPU only"
-                        .into(),
+                    format!(
+                        "{c}: the z-domain analysis ([analysis] domain = \"z\") runs on the CPU only"
+                    ),
                 )),
                 disperse_kernels::BackendChoice::Auto => {
                     eprintln!("disperse: backend: cpu (the z-domain analysis runs on the CPU)")
                 }
                 disperse_kernels::BackendChoice::Cpu => {}
             }
-            None
-        } else {
-            crate::gpu_backend(args.backend)?
-        };
+        None
+    } else {
+        crate::gpu_backend(args.backend)?
+    };
     let opts = RunOptions {
         out: args.out.clone(),
         shard: args.shard,

@@ -89,7 +89,7 @@ fn sweep(spec: &Path, out: &Path, backend: &str) -> String {
     assert!(
         o.status.success(),
         "sweep --backend {backend} failed: {}",
-        if backend == "gpu" {
+        if backend.starts_with("gpu") {
             gpu_missing_help(&stderr)
         } else {
             stderr.clone()
@@ -340,13 +340,14 @@ fn manifest_backend(dir: &Path) -> serde_json::Value {
     m["backend"].clone()
 }
 
-fn run_pair(name: &str, spec_text: &str) {
+/// Runs `spec_text` on the CPU and with `backend` (`gpu` or `gpu-f32`) and compares.
+fn run_pair(name: &str, spec_text: &str, backend: &str) {
     let dir = scratch(name);
     let spec = dir.join("spec.toml");
     std::fs::write(&spec, spec_text).unwrap();
     let (cpu, gpu) = (dir.join("cpu"), dir.join("gpu"));
     sweep(&spec, &cpu, "cpu");
-    let stderr = sweep(&spec, &gpu, "gpu");
+    let stderr = sweep(&spec, &gpu, backend);
     assert!(
         stderr.contains("backend: gpu ("),
         "the GPU run names its adapter: {stderr}"
@@ -356,22 +357,33 @@ fn run_pair(name: &str, spec_text: &str) {
     assert_eq!(manifest_backend(&cpu)["name"], "cpu");
     let b = manifest_backend(&gpu);
     assert_eq!(b["name"], "gpu");
+    let shaders = if backend == "gpu-f32" {
+        "f32 shaders"
+    } else {
+        "f64 shaders"
+    };
     assert!(
-        b["adapter"]
-            .as_str()
-            .is_some_and(|a| a.contains("f64 shaders")),
-        "the manifest records the adapter: {b}"
+        b["adapter"].as_str().is_some_and(|a| a.contains(shaders)),
+        "the manifest records the adapter and its precision: {b}"
     );
 }
 
 #[test]
 fn rigid_sweep_on_the_gpu_matches_the_cpu() {
-    run_pair("gpu-rigid", RIGID);
+    run_pair("gpu-rigid", RIGID, "gpu");
 }
 
 #[test]
 fn full_sweep_on_the_gpu_matches_the_cpu() {
-    run_pair("gpu-full", FULL);
+    run_pair("gpu-full", FULL, "gpu");
+}
+
+/// The f32 kernels (on any adapter; the eigenvalues, the loci scan and the scan's columns of
+/// L on the CPU) give margins within the same 0.05 dB and 0.1° on the full flex model, and
+/// the same limit-cycle and stability verdicts.
+#[test]
+fn full_sweep_in_f32_on_the_gpu_matches_the_cpu() {
+    run_pair("gpu-full-f32", FULL, "gpu-f32");
 }
 
 #[test]

@@ -1,5 +1,7 @@
 //! The wgpu backend: L(jω) of a batch by the compute shader `shaders/loop_response.wgsl`, in
-//! f64 (adapters without `SHADER_F64` are refused, not run in f32).
+//! f64 where the adapter has `SHADER_F64` (with the loci scan and the eigenvalues on the GPU
+//! too), otherwise in f32 (the same shader with f32 for f64; the loci scan, the eigenvalues and
+//! the scan's columns of L, which the limit-cycle search needs exact, stay on the CPU).
 
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -8,7 +10,7 @@ use disperse_engine::analysis::LoopMatrix;
 use disperse_engine::fastresp::FlatResponse;
 use faer::c64;
 
-use crate::{Backend, BackendError, ResponseJob};
+use crate::{Backend, BackendError, CpuBackend, Precision, ResponseJob};
 
 const SHADER: &str = include_str!("../shaders/loop_response.wgsl");
 const SCAN_SHADER: &str = include_str!("../shaders/df_scan.wgsl");
@@ -26,11 +28,14 @@ pub struct AdapterSummary {
     /// `DiscreteGpu`, `IntegratedGpu`, `VirtualGpu`, `Cpu` (software), `Other`.
     pub device_type: String,
     pub driver: String,
+    /// The kernels' floating-point width.
+    pub precision: Precision,
 }
 
 impl AdapterSummary {
-    fn of(info: &wgpu::AdapterInfo) -> AdapterSummary {
+    fn of(info: &wgpu::AdapterInfo, precision: Precision) -> AdapterSummary {
         AdapterSummary {
+            precision,
             name: info.name.clone(),
             api: format!("{:?}", info.backend),
             device_type: format!("{:?}", info.device_type),
@@ -46,8 +51,12 @@ impl AdapterSummary {
     /// One line: name, API, type and driver.
     pub fn describe(&self) -> String {
         format!(
-            "{} via {}, {}, {}, f64 shaders",
-            self.name, self.api, self.device_type, self.driver
+            "{} via {}, {}, {}, {} shaders",
+            self.name,
+            self.api,
+            self.device_type,
+            self.driver,
+            self.precision.name()
         )
     }
 }
@@ -90,10 +99,10 @@ pub struct GpuBackend {
     pub(crate) device: wgpu::Device,
     pub(crate) queue: wgpu::Queue,
     pipeline: wgpu::ComputePipeline,
-    /// The describing-function loci scan (`shaders/df_scan.wgsl`, see `gpu_scan`).
-    pub(crate) scan_pipeline: wgpu::ComputePipeline,
-    /// Closed-loop eigenvalues (`shaders/eigenvalues.wgsl`, see `gpu_eigen`).
-    pub(crate) eigen_pipeline: wgpu::ComputePipeline,
+    /// The describing-function loci scan (`shaders/df_scan.wgsl`, see `gpu_scan`); f64 only.
+    pub(crate) scan_pipeline: Option<wgpu::ComputePipeline>,
+    /// Closed-loop eigenvalues (`shaders/eigenvalues.wgsl`, see `gpu_eigen`); f64 only.
+    pub(crate) eigen_pipeline: Option<wgpu::ComputePipeline>,
     adapter: AdapterSummary,
     /// A software adapter (Mesa's llvmpipe), whose invocations run a limited number of loop
     /// iterations (see `gpu_eigen`).
@@ -113,9 +122,19 @@ impl std::fmt::Debug for GpuBackend {
 }
 
 impl GpuBackend {
-    /// Opens the best adapter with `SHADER_F64`: a discrete GPU before an integrated one
-    /// before a virtual one; software adapters (Mesa lavapipe) only with `allow_software`.
+    /// Opens the best adapter with `SHADER_F64` for f64 kernels: a discrete GPU before an
+    /// integrated one before a virtual one; software adapters (Mesa lavapipe) only with
+    /// `allow_software`.
     pub fn new(allow_software: bool) -> Result<GpuBackend, BackendError> {
+        GpuBackend::with_precision(allow_software, Precision::F64)
+    }
+
+    /// [`new`](Self::new) with the kernels' precision chosen: `F32` runs on any adapter (for
+    /// GPUs without f64 shaders or with a small fraction of their f32 rate in f64).
+    pub fn with_precision(
+        allow_software: bool,
+        precision: Precision,
+    ) -> Result<GpuBackend, BackendError> {
         let instance =
             wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
@@ -131,7 +150,7 @@ impl GpuBackend {
                 wgpu::DeviceType::Cpu => 4,
             };
             let f64_ok = a.features().contains(wgpu::Features::SHADER_F64);
-            let why_not = if !f64_ok {
+            let why_not = if !f64_ok && precision == Precision::F64 {
                 Some("no SHADER_F64")
             } else if rank == 4 && !allow_software {
                 Some("software rasteriser")
@@ -139,10 +158,11 @@ impl GpuBackend {
                 None
             };
             seen.push(format!(
-                "{} ({:?}, {:?}){}",
+                "{} ({:?}, {:?}{}){}",
                 info.name,
                 info.backend,
                 info.device_type,
+                if f64_ok { ", f64" } else { "" },
                 why_not.map(|w| format!(": {w}")).unwrap_or_default()
             ));
             if why_not.is_none() && best.as_ref().is_none_or(|(r, _)| rank < *r) {
@@ -159,12 +179,15 @@ impl GpuBackend {
             };
             return Err(BackendError::NoAdapter(found));
         };
-        let summary = AdapterSummary::of(&adapter.get_info());
+        let summary = AdapterSummary::of(&adapter.get_info(), precision);
         let software = adapter.get_info().device_type == wgpu::DeviceType::Cpu;
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("disperse"),
-            required_features: wgpu::Features::SHADER_F64,
+            required_features: match precision {
+                Precision::F64 => wgpu::Features::SHADER_F64,
+                Precision::F32 => wgpu::Features::empty(),
+            },
             required_limits: limits.clone(),
             ..Default::default()
         }))
@@ -194,9 +217,20 @@ impl GpuBackend {
                 None => Ok(pipeline),
             }
         };
-        let pipeline = compile("loop_response.wgsl", SHADER)?;
-        let scan_pipeline = compile("df_scan.wgsl", SCAN_SHADER)?;
-        let eigen_pipeline = compile("eigenvalues.wgsl", EIGEN_SHADER)?;
+        let (pipeline, scan_pipeline, eigen_pipeline) = match precision {
+            Precision::F64 => (
+                compile("loop_response.wgsl", SHADER)?,
+                Some(compile("df_scan.wgsl", SCAN_SHADER)?),
+                Some(compile("eigenvalues.wgsl", EIGEN_SHADER)?),
+            ),
+            // The response shader uses f64 only as its real type (no f64-only constants), so
+            // its f32 form is the same text with f32 for f64.
+            Precision::F32 => (
+                compile("loop_response.wgsl (f32)", &SHADER.replace("f64", "f32"))?,
+                None,
+                None,
+            ),
+        };
         let max_binding = limits
             .max_storage_buffer_binding_size
             .min(limits.max_buffer_size);
@@ -230,9 +264,10 @@ impl GpuBackend {
     /// Runs one group of cases whose inputs fit in single bindings.
     fn run_group(&self, group: &Packed, t: &mut GpuTimings) -> Result<Vec<f64>, BackendError> {
         let ntasks = group.task_case.len();
-        let scratch_bytes = group.scratch_len as u64 * 8;
+        let real = self.adapter.precision.bytes() as u64;
+        let scratch_bytes = group.scratch_len as u64 * real;
         let per_dispatch = (self.max_binding / scratch_bytes.max(1))
-            .min(self.max_binding / (OUT_PER_TASK as u64 * 8))
+            .min(self.max_binding / (OUT_PER_TASK as u64 * real))
             .min(65_535 * u64::from(WORKGROUP))
             .min(ntasks as u64) as usize;
         if per_dispatch == 0 {
@@ -244,11 +279,12 @@ impl GpuBackend {
         }
         let t0 = Instant::now();
         let ints = self.storage_buffer("ints", &bytes_u32(&group.ints));
-        let reals = self.storage_buffer("reals", &bytes_f64(&group.reals));
+        let reals = self.storage_buffer("reals", &self.real_bytes(&group.reals));
         let cases = self.storage_buffer("cases", &bytes_u32(&group.cases));
         let task_case = self.storage_buffer("task_case", &bytes_u32(&group.task_case));
-        let taskf = self.storage_buffer("taskf", &bytes_f64(&group.taskf));
-        let (out, readback) = self.result_buffers("out", (per_dispatch * OUT_PER_TASK * 8) as u64);
+        let taskf = self.storage_buffer("taskf", &self.real_bytes(&group.taskf));
+        let (out, readback) =
+            self.result_buffers("out", per_dispatch as u64 * OUT_PER_TASK as u64 * real);
         let scratch = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("scratch"),
             size: (per_dispatch as u64 * scratch_bytes).max(8),
@@ -280,7 +316,7 @@ impl GpuBackend {
                 0,
             ];
             self.queue.write_buffer(&params, 0, &bytes_u32(&p));
-            let bytes = (n * OUT_PER_TASK * 8) as u64;
+            let bytes = n as u64 * OUT_PER_TASK as u64 * real;
             let dispatch = Dispatch {
                 pipeline: &self.pipeline,
                 bind: &bind,
@@ -291,9 +327,7 @@ impl GpuBackend {
             };
             let dst = &mut result[task0 * OUT_PER_TASK..(task0 + n) * OUT_PER_TASK];
             self.run_dispatch(&dispatch, t, |view| {
-                for (d, c) in dst.iter_mut().zip(view.chunks_exact(8)) {
-                    *d = f64::from_le_bytes(c.try_into().expect("8 bytes"));
-                }
+                read_reals(view, self.adapter.precision, dst);
             })?;
             task0 += n;
         }
@@ -456,6 +490,59 @@ impl Backend for GpuBackend {
         &self,
         jobs: &[ResponseJob<'_>],
     ) -> Result<Vec<Vec<LoopMatrix>>, BackendError> {
+        if self.adapter.precision == Precision::F64 {
+            return self.responses_on_gpu(jobs);
+        }
+        // f32: the GPU up to each job's `f64_from`, the CPU from there.
+        let heads: Vec<ResponseJob<'_>> = jobs
+            .iter()
+            .map(|j| ResponseJob {
+                grid: &j.grid[..j.f64_from.min(j.grid.len())],
+                ..*j
+            })
+            .collect();
+        let mut out = self.responses_on_gpu(&heads)?;
+        let tails: Vec<ResponseJob<'_>> = jobs
+            .iter()
+            .map(|j| ResponseJob {
+                grid: &j.grid[j.f64_from.min(j.grid.len())..],
+                ..*j
+            })
+            .collect();
+        for (v, tail) in out.iter_mut().zip(CpuBackend.loop_responses(&tails)?) {
+            v.extend(tail);
+        }
+        Ok(out)
+    }
+    fn scan_flags(&self, jobs: &[crate::ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {
+        match self.adapter.precision {
+            Precision::F64 => self.scan_flags_gpu(jobs),
+            Precision::F32 => CpuBackend.scan_flags(jobs),
+        }
+    }
+    fn eigenvalues(
+        &self,
+        matrices: &[faer::MatRef<'_, f64>],
+    ) -> Result<Vec<Option<Vec<c64>>>, BackendError> {
+        match self.adapter.precision {
+            Precision::F64 => self.eigenvalues_gpu(matrices),
+            Precision::F32 => CpuBackend.eigenvalues(matrices),
+        }
+    }
+    fn name(&self) -> &'static str {
+        "gpu"
+    }
+    fn device(&self) -> String {
+        self.adapter.describe()
+    }
+}
+
+impl GpuBackend {
+    /// [`Backend::loop_responses`] of every frequency of every job on the GPU.
+    fn responses_on_gpu(
+        &self,
+        jobs: &[ResponseJob<'_>],
+    ) -> Result<Vec<Vec<LoopMatrix>>, BackendError> {
         let mut t = GpuTimings::default();
         let mut out: Vec<Vec<LoopMatrix>> = Vec::with_capacity(jobs.len());
         // Groups of cases whose packed inputs each fit one binding.
@@ -487,21 +574,6 @@ impl Backend for GpuBackend {
         }
         self.record(t);
         Ok(out)
-    }
-    fn scan_flags(&self, jobs: &[crate::ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {
-        self.scan_flags_gpu(jobs)
-    }
-    fn eigenvalues(
-        &self,
-        matrices: &[faer::MatRef<'_, f64>],
-    ) -> Result<Vec<Option<Vec<c64>>>, BackendError> {
-        self.eigenvalues_gpu(matrices)
-    }
-    fn name(&self) -> &'static str {
-        "gpu"
-    }
-    fn device(&self) -> String {
-        self.adapter.describe()
     }
 }
 
@@ -611,6 +683,32 @@ fn check_shapes(p: &FlatResponse, k: &FlatResponse) -> Result<(), BackendError> 
 
 pub(crate) fn bytes_u32(v: &[u32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// f64 values as the kernels' reals: f64, or rounded to f32.
+impl GpuBackend {
+    fn real_bytes(&self, v: &[f64]) -> Vec<u8> {
+        match self.adapter.precision {
+            Precision::F64 => bytes_f64(v),
+            Precision::F32 => v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect(),
+        }
+    }
+}
+
+/// The kernels' reals read back into `dst`.
+fn read_reals(view: &[u8], precision: Precision, dst: &mut [f64]) {
+    match precision {
+        Precision::F64 => {
+            for (d, c) in dst.iter_mut().zip(view.chunks_exact(8)) {
+                *d = f64::from_le_bytes(c.try_into().expect("8 bytes"));
+            }
+        }
+        Precision::F32 => {
+            for (d, c) in dst.iter_mut().zip(view.chunks_exact(4)) {
+                *d = f64::from(f32::from_le_bytes(c.try_into().expect("4 bytes")));
+            }
+        }
+    }
 }
 
 pub(crate) fn bytes_f64(v: &[f64]) -> Vec<u8> {

@@ -117,7 +117,9 @@ impl GpuBackend {
         ];
         self.queue.write_buffer(&params, 0, &bytes_u32(&p));
         let bind = self.bind_in_order(
-            &self.eigen_pipeline,
+            self.eigen_pipeline
+                .as_ref()
+                .expect("eigenvalues run on f64 adapters"),
             "eigenvalues",
             &[&a, &work, &out, &state_buf, &params],
         );
@@ -145,7 +147,11 @@ impl GpuBackend {
                     label: None,
                     timestamp_writes: None,
                 });
-                pass.set_pipeline(&self.eigen_pipeline);
+                pass.set_pipeline(
+                    self.eigen_pipeline
+                        .as_ref()
+                        .expect("eigenvalues run on f64 adapters"),
+                );
                 pass.set_bind_group(0, &bind, &[]);
                 pass.dispatch_workgroups((count as u32).div_ceil(WORKGROUP), 1, 1);
             }

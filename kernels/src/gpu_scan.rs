@@ -133,7 +133,9 @@ impl GpuBackend {
         let (out, readback) = self.result_buffers("scan out", (per_dispatch * words * 4) as u64);
         let params = self.params_buffer("scan params");
         let bind = self.bind_in_order(
-            &self.scan_pipeline,
+            self.scan_pipeline
+                .as_ref()
+                .expect("the loci scan runs on f64 adapters"),
             "df_scan",
             &[
                 &b_nvals, &b_nkind, &b_jobs, &b_lvals, &b_lkind, &out, &params,
@@ -160,7 +162,10 @@ impl GpuBackend {
             ];
             self.queue.write_buffer(&params, 0, &bytes_u32(&p));
             let dispatch = Dispatch {
-                pipeline: &self.scan_pipeline,
+                pipeline: self
+                    .scan_pipeline
+                    .as_ref()
+                    .expect("the loci scan runs on f64 adapters"),
                 bind: &bind,
                 workgroups: (n as u32).div_ceil(WORKGROUP),
                 out: &out,

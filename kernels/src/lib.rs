@@ -18,6 +18,11 @@
 //! The stages around them (model build, the grid; crossover refinement, margins, the
 //! limit-cycle search in the flagged blocks) stay on the CPU, one case per rayon task; see
 //! `disperse_sweeps::runner` for how a sweep pipelines them.
+//!
+//! The GPU backend runs all three in f64 on adapters with `SHADER_F64`; with
+//! [`Precision::F32`] (`--backend gpu-f32`) it runs the responses alone, in f32, and leaves
+//! the eigenvalues, the loci scan and the responses marked [`ResponseJob::f64_from`] to the
+//! CPU.
 
 use std::fmt;
 
@@ -42,6 +47,45 @@ pub struct ResponseJob<'a> {
     pub plant: &'a BlockResponse,
     pub controller: &'a BlockResponse,
     pub grid: &'a [f64],
+    /// The frequencies from this index on are needed to f64 accuracy (the describing-function
+    /// scan's columns, where the limit-cycle search starts); an f32 GPU leaves them to the
+    /// CPU. `grid.len()` where all may be f32.
+    pub f64_from: usize,
+}
+
+/// Floating-point width of the GPU kernels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    F64,
+    F32,
+}
+
+impl Precision {
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        }
+    }
+
+    /// Bytes per real.
+    pub fn bytes(self) -> usize {
+        match self {
+            Precision::F64 => 8,
+            Precision::F32 => 4,
+        }
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "f64" => Ok(Precision::F64),
+            "f32" => Ok(Precision::F32),
+            other => Err(format!("unknown precision `{other}` (expected f64 or f32)")),
+        }
+    }
 }
 
 /// One RCS loop of a loci scan: its describing function at the scan nodes and its
@@ -146,8 +190,10 @@ pub enum BackendChoice {
     /// A hardware GPU adapter when one is present, else the CPU.
     Auto,
     Cpu,
-    /// A GPU adapter (software ones included); an error when there is none.
+    /// A GPU adapter with f64 shaders (software ones included); an error when there is none.
     Gpu,
+    /// Any GPU adapter (software ones included), the responses in f32.
+    GpuF32,
 }
 
 impl std::str::FromStr for BackendChoice {
@@ -157,8 +203,9 @@ impl std::str::FromStr for BackendChoice {
             "auto" => Ok(BackendChoice::Auto),
             "cpu" => Ok(BackendChoice::Cpu),
             "gpu" => Ok(BackendChoice::Gpu),
+            "gpu-f32" => Ok(BackendChoice::GpuF32),
             other => Err(format!(
-                "unknown backend `{other}` (expected auto, cpu or gpu)"
+                "unknown backend `{other}` (expected auto, cpu, gpu or gpu-f32)"
             )),
         }
     }
@@ -170,6 +217,7 @@ impl fmt::Display for BackendChoice {
             BackendChoice::Auto => "auto",
             BackendChoice::Cpu => "cpu",
             BackendChoice::Gpu => "gpu",
+            BackendChoice::GpuF32 => "gpu-f32",
         })
     }
 }
@@ -182,11 +230,16 @@ pub enum Selected {
 
 /// Resolves `--backend`. `Auto` takes the first hardware adapter with f64 shaders and
 /// otherwise the CPU, and says which on `log`; `Gpu` takes any adapter with f64 shaders,
-/// software (Mesa lavapipe) included, and fails when none exists.
+/// software (Mesa lavapipe) included, and fails when none exists; `GpuF32` any adapter, with
+/// f32 kernels.
 pub fn select(choice: BackendChoice, log: &mut dyn FnMut(&str)) -> Result<Selected, BackendError> {
     match choice {
         BackendChoice::Cpu => Ok(Selected::Cpu),
         BackendChoice::Gpu => Ok(Selected::Gpu(Box::new(GpuBackend::new(true)?))),
+        BackendChoice::GpuF32 => Ok(Selected::Gpu(Box::new(GpuBackend::with_precision(
+            true,
+            Precision::F32,
+        )?))),
         BackendChoice::Auto => match GpuBackend::new(false) {
             Ok(g) => {
                 log(&format!("backend: gpu ({})", g.adapter().describe()));

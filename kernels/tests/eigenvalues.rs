@@ -217,3 +217,39 @@ fn failures_and_sizes_are_reported_in_order() {
         }
     }
 }
+
+#[test]
+fn a_software_adapter_refuses_what_its_loop_limit_cannot_finish() {
+    // llvmpipe stops an invocation after 65,535 loop iterations; one QR iteration of a
+    // 250-state matrix takes about 64,000, so a software adapter refuses it up front (a
+    // hardware adapter solves it).
+    let (a, want) = similar(
+        &(0..250).map(|k| -1.0 - 0.1 * k as f64).collect::<Vec<_>>(),
+        &[],
+        12,
+    );
+    let g = gpu();
+    match g.eigenvalues(&[a.as_ref()]) {
+        Err(disperse_kernels::BackendError::TooLarge(msg)) => {
+            assert_eq!(
+                g.adapter().device_type,
+                "Cpu",
+                "only a software adapter refuses"
+            );
+            assert!(
+                msg.contains("250×250") && msg.contains("software adapter"),
+                "{msg}"
+            );
+        }
+        Ok(got) => {
+            assert_ne!(
+                g.adapter().device_type,
+                "Cpu",
+                "a software adapter cannot finish it"
+            );
+            let worst = worst_match(got[0].as_ref().expect("converged"), &want);
+            assert!(worst <= 1e-9 * frobenius(a.as_ref()), "off by {worst:e}");
+        }
+        Err(e) => panic!("{e}"),
+    }
+}

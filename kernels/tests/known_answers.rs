@@ -149,6 +149,7 @@ fn cpu_backend_matches_the_closed_form() {
         plant: &p,
         controller: &k,
         grid: &g,
+        f64_from: g.len(),
     }];
     let out = CpuBackend.loop_responses(&jobs).unwrap();
     let err = worst_relative(&out[0], &g);
@@ -169,16 +170,19 @@ fn gpu_backend_matches_the_closed_form_and_the_cpu() {
             plant: &p,
             controller: &k,
             grid: &g,
+            f64_from: g.len(),
         },
         ResponseJob {
             plant: &p,
             controller: &k,
             grid: &g2,
+            f64_from: g2.len(),
         },
         ResponseJob {
             plant: &p,
             controller: &k,
             grid: &g3,
+            f64_from: g3.len(),
         },
     ];
     let out = gpu.loop_responses(&jobs).unwrap();
@@ -224,6 +228,7 @@ fn gpu_backend_splits_batches_larger_than_one_dispatch() {
         plant: &p,
         controller: &k,
         grid: &g,
+        f64_from: g.len(),
     }];
     let out = gpu.loop_responses(&jobs).unwrap();
     let t = gpu.take_timings();
@@ -233,5 +238,42 @@ fn gpu_backend_splits_batches_larger_than_one_dispatch() {
     assert!(
         err < 1e-12,
         "GPU vs closed form over 70 000 frequencies: {err:e}"
+    );
+}
+
+#[test]
+fn f32_backend_bounds_its_error_and_leaves_the_exact_tail_to_the_cpu() {
+    let gpu = disperse_kernels::GpuBackend::with_precision(true, disperse_kernels::Precision::F32)
+        .expect("any adapter runs the f32 kernels");
+    assert_eq!(gpu.adapter().precision, disperse_kernels::Precision::F32);
+    let (p, k, g) = (plant(), controller(), grid());
+    // The last 5 frequencies are needed exact (as a sweep marks the loci scan's columns).
+    let head = g.len() - 5;
+    let jobs = [ResponseJob {
+        plant: &p,
+        controller: &k,
+        grid: &g,
+        f64_from: head,
+    }];
+    let out = gpu.loop_responses(&jobs).unwrap();
+    let cpu = CpuBackend.loop_responses(&jobs).unwrap();
+    assert_eq!(out[0].len(), g.len());
+    assert_eq!(
+        out[0][head..],
+        cpu[0][head..],
+        "the exact tail is the CPU's"
+    );
+    // In f32 (ε = 6e-8) the block solve loses up to the conditioning of jωI − A near the
+    // ζ = 0.005 resonance (≈ 1/(2ζ) = 100): relative errors of 1e-5 are expected there,
+    // 1e-4 allowed; far below what moves a margin by 0.05 dB (6e-3 relative).
+    let err = worst_relative(&out[0][..head], &g[..head]);
+    eprintln!(
+        "f32 GPU ({}) vs closed form: {err:e}",
+        gpu.adapter().describe()
+    );
+    assert!(err < 1e-4, "f32 GPU vs closed form: {err:e}");
+    assert!(
+        err > 1e-9,
+        "an f32 result this exact was not computed in f32: {err:e}"
     );
 }

@@ -475,7 +475,8 @@ fn analyse_batch_gpu(
             .filter_map(|(_, _, m, _)| m.as_ref().ok())
             .flat_map(|(m, _)| m.core_matrices())
             .collect();
-        let mut eigenvalues = gpu.eigenvalues(&matrices)?.into_iter();
+        // (On the pool: an f32 GPU leaves them to the CPU.)
+        let mut eigenvalues = pool.install(|| gpu.eigenvalues(&matrices))?.into_iter();
         drop(matrices);
         let share = t0.elapsed().as_secs_f64() / modelled.len().max(1) as f64;
         let inputs: Vec<_> = modelled
@@ -546,7 +547,7 @@ fn analyse_batch_gpu(
             .zip(&scan_loops)
             .map(|(input, loops)| Some((&*input.as_ref()?.1, loops.as_ref()?)))
             .collect();
-        let per_case = disperse_kernels::case_scan_flags(gpu, &cases)?;
+        let per_case = pool.install(|| disperse_kernels::case_scan_flags(gpu, &cases))?;
         // The GPU time and the scan's, shared out evenly over the cases of the sub-batch.
         let share = (gpu_s + t0.elapsed().as_secs_f64()) / inputs.len().max(1) as f64;
         Ok(pool.install(|| {
@@ -593,6 +594,7 @@ fn analyse_batch_gpu(
                     plant,
                     controller,
                     grid: w,
+                    f64_from: p.grid.len(),
                 }
             })
             .collect();
