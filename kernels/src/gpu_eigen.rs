@@ -126,8 +126,8 @@ impl GpuBackend {
         t.upload += t1.elapsed();
 
         // Units a matrix needs, about: a few balancing rounds, the reduction's four parts per
-        // column, a few QR iterations per eigenvalue. Then the stages are read back, and
-        // the dispatches repeated (fewer each time) until every matrix is done or failed.
+        // column, a few QR iterations per eigenvalue. Then the stages are read back, and an
+        // eighth as many dispatches repeated until every matrix is done or has failed.
         let slices = n.div_ceil(chunk);
         let expected = 4 * slices + (n.saturating_sub(2)) * (1 + 3 * slices) + 4 * n;
         let mut dispatches = expected.div_ceil(units).max(1);
