@@ -14,8 +14,9 @@
 // round, of `chunk` columns of one reflector's update, or one QR iteration), so the host
 // runs the batch to the end in as many dispatches as it needs. Mesa's software rasteriser
 // (llvmpipe) stops every invocation after 65,535 loop iterations in all, counted over the
-// whole invocation; the host sizes `chunk` and `units` to stay below that there, and gives
-// hardware adapters whole passes.
+// whole invocation: a dispatch takes a unit only while the loop iterations it may cost (a
+// bound from the matrix's state, `unit_cost`) fit the `budget` left, which the host sets
+// below that limit there and unbounded on hardware adapters, with whole passes as units.
 //
 // Only arithmetic, comparisons, `abs` and `sqrt` are used in f64 (WGSL back ends have no
 // reliable f64 transcendentals); the constants that LAPACK derives with logarithms are
@@ -31,8 +32,10 @@ struct Params {
     count: u32,
     // Rows or columns per unit of the balancing and the reduction.
     chunk: u32,
-    // Units per dispatch.
+    // Units per dispatch, at most.
     units: u32,
+    // Loop iterations per dispatch, at most (bounded by `unit_cost` before each unit).
+    budget: u32,
 }
 
 // The matrices; overwritten.
@@ -675,6 +678,41 @@ fn qr_unit() {
     kdefl_set(kdefl);
 }
 
+// A bound on the loop iterations of the next unit, from the state: a balancing row costs its
+// sums and scalings (3n) and at most ~1,100 doublings or halvings of its scale over the f64
+// range; a reduction part its loops over the column slice; a QR iteration its two searches
+// and a sweep of at most b − 2 bulge steps of at most b + 5 each over the active block of b
+// rows, with the reflector's and the 2×2 block's short loops.
+fn unit_cost() -> u32 {
+    let stage = sget(0u);
+    if stage == STAGE_BALANCE {
+        return min(params.chunk, n - sget(2u)) * (3u * n + 1100u) + 8u;
+    }
+    if stage == STAGE_REDUCE {
+        let k = sget(1u);
+        if n < 3u || k >= n - 2u {
+            return 1u;
+        }
+        let m = n - k - 1u;
+        let part = sget(2u);
+        if part == 0u {
+            return 4u * n + 8u;
+        }
+        if part == 1u {
+            return min(params.chunk, n - sget(3u)) * 2u * m + n + 8u;
+        }
+        return min(params.chunk, m - sget(3u)) * n + 8u;
+    }
+    if stage == STAGE_QR_START {
+        return 2u * n + 8u;
+    }
+    if stage == STAGE_QR {
+        let b = sget(1u) - sget(2u);
+        return 2u * b + b * (b + 5u) + 100u;
+    }
+    return 0u;
+}
+
 fn step() -> bool {
     let stage = sget(0u);
     if stage == STAGE_BALANCE {
@@ -699,9 +737,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if me >= cnt {
         return;
     }
+    var spent = 0u;
     for (var u = 0u; u < params.units; u = u + 1u) {
+        let cost = unit_cost();
+        if cost > params.budget - spent {
+            break;
+        }
         if !step() {
             break;
         }
+        spent = spent + cost;
     }
 }

@@ -221,7 +221,13 @@ impl GpuBackend {
             Precision::F64 => (
                 compile("loop_response.wgsl", SHADER)?,
                 Some(compile("df_scan.wgsl", SCAN_SHADER)?),
-                Some(compile("eigenvalues.wgsl", EIGEN_SHADER)?),
+                Some(compile(
+                    "eigenvalues.wgsl",
+                    &EIGEN_SHADER.replace(
+                        "@workgroup_size(32)",
+                        &format!("@workgroup_size({})", crate::gpu_eigen::workgroup(software)),
+                    ),
+                )?),
             ),
             // The response shader uses f64 only as its real type (no f64-only constants), so
             // its f32 form is the same text with f32 for f64.

@@ -11,17 +11,28 @@ use faer::{c64, MatRef};
 use crate::gpu::{bytes_f64, bytes_u32, GpuBackend};
 use crate::BackendError;
 
-/// Invocations per workgroup: one warp on NVIDIA hardware. Each invocation works alone (no
-/// shared memory), so a small group also spreads a small batch over more of a software
-/// adapter's threads.
-pub(crate) const WORKGROUP: u32 = 32;
+/// Invocations per workgroup: one warp on hardware (the shader's own size, 32); one on a
+/// software adapter. llvmpipe runs the invocations of a workgroup in SIMD bundles whose
+/// loop-iteration limit is shared, and invocations at different places in the algorithm
+/// then run each other's loops too, which the per-matrix budget does not bound (seen: a
+/// 161-state matrix off by 4e-6 of its norm with 32 per group).
+pub(crate) fn workgroup(software: bool) -> u32 {
+    if software {
+        1
+    } else {
+        32
+    }
+}
 /// u32 of state per matrix (`state` in the shader).
 const STATE_LEN: usize = 4;
 /// The shader's first finished stage (`STAGE_DONE`; `STAGE_FAILED` follows it).
 const STAGE_DONE: u32 = 4;
-/// Loop iterations a software adapter's dispatch may take per invocation (llvmpipe stops
-/// an invocation at 65,535).
-const SOFTWARE_LOOP_BUDGET: usize = 60_000;
+/// Loop iterations a software adapter's dispatch may take per invocation by the shader's
+/// bounds (`unit_cost`). llvmpipe stops an invocation at 65,535 counted its own way (each loop
+/// entry counts once more than its iterations, and more that the bounds miss): with 55,000
+/// the Shuttle's 161-state matrices still came out right, with 60,000 not; 40,000 leaves a
+/// margin, and takes matrices up to 196 states.
+const SOFTWARE_LOOP_BUDGET: usize = 40_000;
 
 impl GpuBackend {
     /// Eigenvalues of every matrix (`None` where the QR did not converge or an entry is not
@@ -48,7 +59,7 @@ impl GpuBackend {
             // 2n + 1 bounds them all below that).
             let per_matrix = (n * n).max(2 * n + 1) as u64 * 8;
             let per_dispatch = (self.max_binding / per_matrix)
-                .min(65_535 * u64::from(WORKGROUP))
+                .min(65_535 * u64::from(workgroup(self.software)))
                 .min(members.len() as u64) as usize;
             if per_dispatch == 0 {
                 return Err(BackendError::TooLarge(format!(
@@ -75,7 +86,7 @@ impl GpuBackend {
         matrices: &[MatRef<'_, f64>],
         t: &mut crate::GpuTimings,
     ) -> Result<Vec<f64>, BackendError> {
-        let (chunk, units) = self.eigen_schedule(n)?;
+        let (chunk, units, budget) = self.eigen_schedule(n)?;
         let t0 = Instant::now();
         let count = members.len();
         // Entry (r, c) of matrix b at (c·n + r)·count + b.
@@ -110,7 +121,7 @@ impl GpuBackend {
             count as u32,
             chunk as u32,
             units as u32,
-            0,
+            budget,
             0,
             0,
             0,
@@ -130,7 +141,10 @@ impl GpuBackend {
         // eighth as many dispatches repeated until every matrix is done or has failed.
         let slices = n.div_ceil(chunk);
         let expected = 4 * slices + (n.saturating_sub(2)) * (1 + 3 * slices) + 4 * n;
-        let mut dispatches = expected.div_ceil(units).max(1);
+        // On a software adapter the budget, not `units`, limits a dispatch: about 2.5 units
+        // fit on average, the active blocks and reduction columns shrinking as it goes.
+        let per_dispatch = if self.software { units.min(3) } else { units };
+        let mut dispatches = expected.div_ceil(per_dispatch).max(1);
         // A bound no run reaches (100 rounds, every reduction part, dlahqr's iteration limit
         // for every eigenvalue): past it the kernel is broken, not slow.
         let limit =
@@ -153,7 +167,7 @@ impl GpuBackend {
                         .expect("eigenvalues run on f64 adapters"),
                 );
                 pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups((count as u32).div_ceil(WORKGROUP), 1, 1);
+                pass.dispatch_workgroups((count as u32).div_ceil(workgroup(self.software)), 1, 1);
             }
             // The stages (field 0 of every matrix).
             enc.copy_buffer_to_buffer(&state_buf, 0, &state_readback, 0, (count * 4) as u64);
@@ -175,7 +189,7 @@ impl GpuBackend {
                      after {spent} dispatches"
                 )));
             }
-            dispatches = (expected / 8).div_ceil(units).max(1);
+            dispatches = (expected / 8).div_ceil(per_dispatch).max(1);
         }
         t.kernels += t2.elapsed();
         let t3 = Instant::now();
@@ -194,17 +208,19 @@ impl GpuBackend {
         Ok(values)
     }
 
-    /// Rows or columns per unit of work and units per dispatch for n×n matrices. A hardware
-    /// adapter takes whole passes, 256 units a dispatch. Mesa's llvmpipe ends an invocation
-    /// after 65,535 loop iterations counted over all its loops, so there every dispatch is
-    /// kept within [`SOFTWARE_LOOP_BUDGET`] iterations: a unit costs at most
-    /// `chunk`·(3n + 1100) (a balancing slice: its sums, scalings and the scale factor's
-    /// doubling loops, at most ~1,100 over the f64 range), `chunk`·2n + n (a reduction part)
-    /// or n² + 7n + 100 (one QR iteration: the searches, the sweep's bulge steps of at most
-    /// n + 5 each, the reflector's and the 2×2 block's short loops).
-    fn eigen_schedule(&self, n: usize) -> Result<(usize, usize), BackendError> {
+    /// Rows or columns per unit of work, units per dispatch and the loop iterations a
+    /// dispatch may take, for n×n matrices. A hardware adapter takes whole passes, 256 units
+    /// a dispatch. Mesa's llvmpipe ends an invocation after 65,535 loop iterations counted
+    /// over all its loops, so there every dispatch is kept within [`SOFTWARE_LOOP_BUDGET`]
+    /// iterations, the shader checking each unit's bound against what is left (`unit_cost`
+    /// there): a unit costs at most `chunk`·(3n + 1100) (a balancing slice: its sums, scalings
+    /// and the scale factor's doubling loops, at most ~1,100 over the f64 range),
+    /// `chunk`·2n + n (a reduction part) or n² + 7n + 100 (one QR iteration over the whole
+    /// matrix: the searches, the sweep's bulge steps of at most n + 5 each, the reflector's
+    /// and the 2×2 block's short loops), so one always fits.
+    fn eigen_schedule(&self, n: usize) -> Result<(usize, usize, u32), BackendError> {
         if !self.software {
-            return Ok((n, 256));
+            return Ok((n, 256, u32::MAX));
         }
         let budget = SOFTWARE_LOOP_BUDGET;
         let qr = n * n + 7 * n + 100;
@@ -215,8 +231,7 @@ impl GpuBackend {
             )));
         }
         let chunk = (budget / 2 / (3 * n + 1100)).clamp(1, n);
-        let unit = qr.max(chunk * (3 * n + 1100)).max(chunk * 2 * n + n);
-        Ok((chunk, (budget / unit).max(1)))
+        Ok((chunk, u32::MAX as usize, budget as u32))
     }
 }
 
