@@ -136,19 +136,27 @@ impl GpuBackend {
         );
         t.upload += t1.elapsed();
 
-        // Units a matrix needs, about: a few balancing rounds, the reduction's four parts per
-        // column, a few QR iterations per eigenvalue. Then the stages are read back, and an
-        // eighth as many dispatches repeated until every matrix is done or has failed.
+        // Dispatches a batch needs, about. On hardware: the units (a few balancing rounds,
+        // the reduction's four parts per column, a few QR iterations per eigenvalue) over
+        // `units`. On a software adapter the budget limits a dispatch: 3n³ iterations by the
+        // bounds in all (measured: 340 dispatches of 40,000 for the 161-state Shuttle
+        // matrices). Then the stages are read back, and an eighth as many dispatches repeated
+        // until every matrix is done or has failed.
         let slices = n.div_ceil(chunk);
-        let expected = 4 * slices + (n.saturating_sub(2)) * (1 + 3 * slices) + 4 * n;
-        // On a software adapter the budget, not `units`, limits a dispatch: about 2.5 units
-        // fit on average, the active blocks and reduction columns shrinking as it goes.
-        let per_dispatch = if self.software { units.min(3) } else { units };
-        let mut dispatches = expected.div_ceil(per_dispatch).max(1);
+        let expected = if self.software {
+            (3 * n * n * n).div_ceil(budget as usize) + 1
+        } else {
+            (4 * slices + (n.saturating_sub(2)) * (1 + 3 * slices) + 4 * n).div_ceil(units)
+        };
+        let mut dispatches = expected;
         // A bound no run reaches (100 rounds, every reduction part, dlahqr's iteration limit
         // for every eigenvalue): past it the kernel is broken, not slow.
-        let limit =
-            (100 * slices + n * (1 + 3 * slices) + n * (30 * n.max(10) + 1)).div_ceil(units) + 1;
+        // A dispatch always takes at least one unit (one always fits the budget), and on
+        // hardware `units`.
+        let guaranteed = if self.software { 1 } else { units };
+        let limit = (100 * slices + n * (1 + 3 * slices) + n * (30 * n.max(10) + 1))
+            .div_ceil(guaranteed)
+            + 1;
         let mut spent = 0usize;
         let t2 = Instant::now();
         loop {
@@ -189,7 +197,7 @@ impl GpuBackend {
                      after {spent} dispatches"
                 )));
             }
-            dispatches = (expected / 8).div_ceil(per_dispatch).max(1);
+            dispatches = (expected / 8).max(2);
         }
         t.kernels += t2.elapsed();
         let t3 = Instant::now();
