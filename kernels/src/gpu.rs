@@ -691,8 +691,8 @@ pub(crate) fn bytes_u32(v: &[u32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-/// f64 values as the kernels' reals: f64, or rounded to f32.
 impl GpuBackend {
+    /// f64 values as the kernels' reals: f64, or rounded to f32.
     fn real_bytes(&self, v: &[f64]) -> Vec<u8> {
         match self.adapter.precision {
             Precision::F64 => bytes_f64(v),
