@@ -107,8 +107,13 @@ impl GpuBackend {
         let t1 = Instant::now();
         let a = self.storage_buffer("eigen matrices", &bytes_f64(&packed));
         drop(packed);
-        let zeros = |len: usize| vec![0u8; len * 8];
-        let work = self.storage_buffer("eigen work", &zeros((2 * n + 1) * count));
+        // wgpu zero-fills new buffers: nothing to upload.
+        let work = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("eigen work"),
+            size: ((2 * n + 1) * count * 8) as u64,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
         let out_len = (2 * n + 1) * count;
         let (out, readback) = self.result_buffers("eigenvalues", (out_len * 8) as u64);
         let state_bytes = bytes_u32(&state);
