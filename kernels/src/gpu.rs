@@ -18,6 +18,12 @@ const EIGEN_SHADER: &str = include_str!("../shaders/eigenvalues.wgsl");
 const WORKGROUP: u32 = 64;
 /// f64 per task of output: 7×7 complex.
 const OUT_PER_TASK: usize = 98;
+/// Loop iterations one invocation of a kernel may run on a software adapter, by the host's
+/// count of them (each loop entered counts once more than its iterations). Mesa's llvmpipe
+/// silently stops an invocation after 65,535 counted its own way, which the counts do not
+/// follow exactly: the eigenvalue kernel's bounds still gave right results at 55,000 and not
+/// at 60,000, so 40,000 leaves a margin. Hardware adapters have no such limit.
+pub(crate) const SOFTWARE_LOOP_BUDGET: u64 = 40_000;
 
 /// The adapter a [`GpuBackend`] runs on.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -109,6 +115,9 @@ pub struct GpuBackend {
     pub(crate) software: bool,
     /// Largest storage binding, bytes.
     pub(crate) max_binding: u64,
+    /// Whether the response and scan kernels refuse work over [`SOFTWARE_LOOP_BUDGET`] on a
+    /// software adapter (always, except in the test that shows what the refusal prevents).
+    pub(crate) loop_guard: bool,
     pub(crate) timings: Mutex<GpuTimings>,
 }
 
@@ -249,8 +258,24 @@ impl GpuBackend {
             adapter: summary,
             software,
             max_binding,
+            loop_guard: true,
             timings: Mutex::new(GpuTimings::default()),
         })
+    }
+
+    /// The same backend without the response and scan kernels' check of a software
+    /// adapter's loop limit: results there may then be silently cut short. Only for the
+    /// test that shows the check is needed.
+    #[doc(hidden)]
+    pub fn without_software_loop_guard(mut self) -> GpuBackend {
+        self.loop_guard = false;
+        self
+    }
+
+    /// Whether a kernel whose invocations each run up to `iterations` loop iterations
+    /// must be refused here (a software adapter's limit).
+    pub(crate) fn over_loop_limit(&self, iterations: u64) -> bool {
+        self.software && self.loop_guard && iterations > SOFTWARE_LOOP_BUDGET
     }
 
     pub fn adapter(&self) -> &AdapterSummary {
@@ -281,6 +306,14 @@ impl GpuBackend {
                 "one task needs {scratch_bytes} bytes of working memory, the adapter binds at \
                  most {}",
                 self.max_binding
+            )));
+        }
+        let iterations = group.workgroup_loop_bound();
+        if self.over_loop_limit(iterations) {
+            return Err(BackendError::TooLarge(format!(
+                "the frequency response of this model takes up to {iterations} loop iterations \
+                 per invocation, more than the {SOFTWARE_LOOP_BUDGET} a software adapter's \
+                 invocation may run (llvmpipe stops it silently); use the CPU backend"
             )));
         }
         let t0 = Instant::now();
@@ -593,6 +626,9 @@ struct Packed {
     taskf: Vec<f64>,
     taskf_stride: u32,
     scratch_len: u32,
+    /// Per case: the loop count of a task ([`task_loops`]), and whether its loops' trip
+    /// counts differ from the previous case's.
+    loop_counts: Vec<(u64, bool)>,
 }
 
 impl Packed {
@@ -633,7 +669,15 @@ impl Packed {
             taskf: Vec::with_capacity(n_tasks as usize * stride),
             taskf_stride: stride as u32,
             scratch_len: 0,
+            loop_counts: Vec::with_capacity(flats.len()),
         };
+        let mut previous: Option<LoopTrace> = None;
+        for (p, k) in &flats {
+            let loops = task_loops(p, k);
+            let new = previous.as_ref().is_none_or(|q| q.trips != loops.trips);
+            packed.loop_counts.push((loops.count, new));
+            previous = Some(loops);
+        }
         for (c, ((p, k), job)) in flats.iter().zip(jobs).enumerate() {
             for f in [p, k] {
                 packed.cases.push(packed.ints.len() as u32);
@@ -672,6 +716,158 @@ impl Packed {
         }
         Ok(packed)
     }
+
+    /// The most loop iterations any one invocation may be charged with. A workgroup's
+    /// invocations run in SIMD bundles that share llvmpipe's count: cases of one structure
+    /// run the same loops the same number of times (the count already takes every branch
+    /// that holds loops), but where a group spans cases (consecutive tasks) of different
+    /// structures, their loops add up, so a group's bound is the sum over the structures
+    /// it touches.
+    fn workgroup_loop_bound(&self) -> u64 {
+        if self.loop_counts.is_empty() {
+            return 0;
+        }
+        let group = WORKGROUP as usize;
+        let mut bound = 0;
+        let mut first = 0;
+        while first < self.task_case.len() {
+            let c = self.task_case[first] as usize;
+            // A group starting anywhere in case c reaches at most `group - 1` tasks past
+            // c's last one.
+            let last_of_c = self.task_case[first..].partition_point(|&t| t as usize == c) + first;
+            let reach = (last_of_c - 1 + group).min(self.task_case.len());
+            let last_case = self.task_case[reach - 1] as usize;
+            let sum: u64 = (c..=last_case)
+                .filter(|&d| d == c || self.loop_counts[d].1)
+                .map(|d| self.loop_counts[d].0)
+                .sum();
+            bound = bound.max(sum);
+            first = last_of_c;
+        }
+        bound
+    }
+}
+
+/// The loops of one task of the response kernel, as a software adapter counts them: the
+/// iterations of every loop plus one per loop entered, and the trip counts in the shader's
+/// order (two cases with the same trips run the same loops the same number of times).
+#[derive(Debug, Default, PartialEq)]
+struct LoopTrace {
+    count: u64,
+    /// (iterations, times entered) of each loop, in order.
+    trips: Vec<(u64, u64)>,
+}
+
+impl LoopTrace {
+    /// A loop of `n` iterations entered `times` times.
+    fn run(&mut self, n: u64, times: u64) {
+        self.count += (n + 1) * times;
+        self.trips.push((n, times));
+    }
+
+    /// [`run`](Self::run) once.
+    fn once(&mut self, n: u64) {
+        self.run(n, 1);
+    }
+}
+
+/// Loop iterations one frequency of `job` takes in the response kernel, counted as a
+/// software adapter limits them (a GPU backend there refuses more than 40,000).
+pub fn response_loop_iterations(job: &ResponseJob<'_>) -> u64 {
+    task_loops(&job.plant.flatten(), &job.controller.flatten()).count
+}
+
+/// The loops of one task of `loop_response.wgsl` (its `main`), an upper bound that follows
+/// the shader's loops one by one: both evaluations and the 7×7 product.
+fn task_loops(p: &FlatResponse, k: &FlatResponse) -> LoopTrace {
+    let mut t = LoopTrace::default();
+    response_loops(p, &mut t);
+    response_loops(k, &mut t);
+    let (kp, km) = k.shape();
+    let (_, pm) = p.shape();
+    let (kp, km, pm) = (kp as u64, km as u64, pm as u64);
+    t.once(kp);
+    t.run(pm, kp);
+    t.run(km, kp * pm);
+    t
+}
+
+/// The loops of the shader's `eval_response` of `f` into `t`, taking every branch that holds
+/// loops (the pivot's row swap, a zero subdiagonal's skip not taken).
+fn response_loops(f: &FlatResponse, t: &mut LoopTrace) {
+    let at = |k: usize| u64::from(f.ints[k]);
+    let (p, m, wc, wp, q, nblocks) = (at(0), at(1), at(3), at(4), at(5), at(8));
+    t.once(2 * p * m);
+    if wc == 0 {
+        return;
+    }
+    let stride = 2 * wp;
+    // `gather` of CSR row `r` whose row pointers start at ints[ptr].
+    let gather = |t: &mut LoopTrace, ptr: usize, r: usize| {
+        let len = u64::from(f.ints[ptr + r + 1] - f.ints[ptr + r]);
+        t.once(stride);
+        t.run(len / 2, stride);
+    };
+    let scale_row = |t: &mut LoopTrace| {
+        t.once(1);
+        t.once(wp);
+    };
+    let dense_apply = |t: &mut LoopTrace, k: u64| {
+        t.once(k);
+        t.run(stride, k);
+        t.run(k, k * stride);
+    };
+    let coupling = f.ints[10] as usize;
+    t.once(nblocks);
+    for b in 0..f.ints[8] as usize {
+        let rec = f.ints[9] as usize + FlatResponse::BLOCK * b;
+        let k = u64::from(f.ints[rec]);
+        let row0 = f.ints[rec + 3] as usize;
+        let (x, in_explicit, kind) = (f.ints[rec + 2], f.ints[rec + 5], f.ints[rec + 6]);
+        t.once(k);
+        for li in 0..k as usize {
+            gather(t, coupling, row0 + li);
+        }
+        match kind {
+            1 => scale_row(t),
+            2 => t.once(wp),
+            _ => {
+                if in_explicit == 1 {
+                    dense_apply(t, k);
+                }
+                // hess_solve: the matrix's fill, the elimination, the back substitution.
+                t.once(k);
+                for i in 0..k {
+                    t.once(k - i.saturating_sub(1));
+                }
+                t.once(k.saturating_sub(1));
+                for i in 0..k.saturating_sub(1) {
+                    t.once(k - i);
+                    t.once(stride);
+                    t.once(k - i - 1);
+                    t.once(wp);
+                }
+                t.once(k);
+                for i in (0..k).rev() {
+                    t.once(wp);
+                    t.run(k - i - 1, wp);
+                    scale_row(t);
+                }
+                if x != FlatResponse::NONE {
+                    dense_apply(t, k);
+                }
+            }
+        }
+    }
+    let collected = f.ints[12] as usize;
+    t.once(q);
+    for o in 0..q as usize {
+        gather(t, collected, o);
+    }
+    t.once(q);
+    t.run(wc, q);
+    t.once(at(14));
+    t.run(m, at(14));
 }
 
 /// The shader forms the 7×7 product K·P: P must have 7 inputs, K 7 outputs, and K's inputs

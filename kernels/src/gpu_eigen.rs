@@ -28,11 +28,9 @@ const STATE_LEN: usize = 4;
 /// The shader's first finished stage (`STAGE_DONE`; `STAGE_FAILED` follows it).
 const STAGE_DONE: u32 = 4;
 /// Loop iterations a software adapter's dispatch may take per invocation by the shader's
-/// bounds (`unit_cost`). llvmpipe stops an invocation at 65,535 counted its own way (each loop
-/// entry counts once more than its iterations, and more that the bounds miss): with 55,000
-/// the Shuttle's 161-state matrices still came out right, with 60,000 not; 40,000 leaves a
-/// margin, and takes matrices up to 196 states.
-const SOFTWARE_LOOP_BUDGET: usize = 40_000;
+/// bounds (`unit_cost`): [`crate::gpu::SOFTWARE_LOOP_BUDGET`], which takes matrices up to
+/// 196 states.
+const SOFTWARE_LOOP_BUDGET: usize = crate::gpu::SOFTWARE_LOOP_BUDGET as usize;
 
 impl GpuBackend {
     /// Eigenvalues of every matrix (`None` where the QR did not converge or an entry is not

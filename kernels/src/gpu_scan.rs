@@ -27,6 +27,16 @@ fn tame(l: &[c64], scan: &ScanDf) -> bool {
     big_l * big_n < 1e140
 }
 
+/// Loop iterations of one invocation of `df_scan.wgsl` (a block of `rows_per_block` rows
+/// and the next one's first, over `nw` columns), each loop entered counting once more than
+/// its iterations: the flag words' zeroing, then a column box of every column and the one
+/// past the last (which returns before its loop).
+pub(crate) fn scan_loop_count(nw: usize, rows_per_block: usize) -> u64 {
+    let (nw, rows) = (nw as u64, rows_per_block as u64 + 1);
+    let words = nw.div_ceil(4);
+    (words + 1) + (rows + 1) + (nw + 1) + nw * (rows + 1)
+}
+
 impl GpuBackend {
     /// [`ScanDf::exact_flags`] of every job, on the GPU: in groups of consecutive jobs whose
     /// distinct tables fit one binding (a sweep that varies the jet logic gives its cases
@@ -75,6 +85,15 @@ impl GpuBackend {
                     (na, nw)
                 )));
             }
+        }
+        let iterations = scan_loop_count(nw, rows);
+        if self.over_loop_limit(iterations) {
+            return Err(BackendError::TooLarge(format!(
+                "a loci scan of {rows} rows per block and {nw} columns takes up to {iterations} \
+                 loop iterations per invocation, more than the {} a software adapter's \
+                 invocation may run (llvmpipe stops it silently)",
+                crate::gpu::SOFTWARE_LOOP_BUDGET
+            )));
         }
         // Distinct tables once each.
         let mut tables: Vec<&ScanDf> = Vec::new();

@@ -38,7 +38,7 @@ mod gpu_eigen;
 mod gpu_scan;
 
 pub use cpu::CpuBackend;
-pub use gpu::{AdapterSummary, GpuBackend, GpuTimings};
+pub use gpu::{response_loop_iterations, AdapterSummary, GpuBackend, GpuTimings};
 
 /// One case's part of a batch: its plant and controller responses (from
 /// [`disperse_engine::analysis::CaseModel::responses`]) and the frequencies to evaluate.
