@@ -966,8 +966,14 @@ pub(crate) fn rcs_limit_cycles(
             .and_then(|f| f.get(k))
             .filter(|f| !f.is_empty())
             .map(Vec::as_slice);
-        let knots: Vec<(f64, c64)> = knots.iter().map(|&w| (w, f(w))).collect();
-        let result = match crate::limitcycle::LogSpline::new(knots) {
+        // An axis without a table (the jets never fire on it) needs no L at all.
+        let spline = match (&df.tables[axis], scan) {
+            (Some(_), Some(_)) => {
+                crate::limitcycle::LogSpline::new(knots.iter().map(|&w| (w, f(w))).collect())
+            }
+            _ => None,
+        };
+        let result = match spline {
             Some(spline) => {
                 crate::limitcycle::check_loop_polished(df, axis, scan, &mut f, &spline, flags)?
             }
