@@ -59,9 +59,9 @@ pub enum RunError {
     Describing(String),
     /// The GPU backend failed (a device error, not a case's numbers): the batch in flight
     /// is not written; `--resume` (on any backend) completes the run.
-    #[error("{0}")]
+    #[error(transparent)]
     Backend(#[from] disperse_kernels::BackendError),
-    #[error("{0}")]
+    #[error(transparent)]
     Io(#[from] io::Error),
 }
 
