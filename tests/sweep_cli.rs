@@ -310,7 +310,7 @@ fn killed_and_resumed_runs_equal_an_uninterrupted_run() {
 }
 
 #[test]
-fn ctrl_c_stops_after_the_batch_in_flight_and_resumes() {
+fn ctrl_c_stops_after_the_batches_in_flight_and_resumes() {
     let dir = scratch("sweep-sigint");
     let spec = write_spec(
         &dir,

@@ -1,10 +1,12 @@
 //! The sweep runner: enumerate → build → analyse → write, resumable and shardable.
 //!
 //! The cases of a shard are cut into fixed batches of `batch_size` consecutive shard cases.
-//! Batches are analysed one after another, the cases of a batch in parallel on rayon (one
-//! case per task, single-threaded linear algebra inside it), while a writer thread turns the
-//! previous batch into Parquet parts and rewrites the manifest. At most two batches are held
-//! in memory, whatever the size of the sweep. With a GPU backend, a batch's closed-loop
+//! Batches are analysed in order, the cases of a batch in parallel on rayon (one case per
+//! task, single-threaded linear algebra inside it) and two batches at a time, so that the
+//! workers go on to the next batch's cases while the current one's last finish; a writer
+//! thread turns each finished batch into Parquet parts and rewrites the manifest. At most four
+//! batches are held in memory (two computing, one queued for the writer, one being written),
+//! whatever the size of the sweep. With a GPU backend, a batch's closed-loop
 //! eigenvalues and frequency responses are computed on the GPU between parallel stages on the
 //! CPU (double-buffered over sub-batches; see `analyse_batch_gpu`).
 //!
@@ -420,6 +422,22 @@ fn guarded<T>(f: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
         Err(format!("internal error (panic): {msg}"))
     })
 }
+
+/// Cases per batch of a new run when none is given: 1,024 for the rigid model, 256 for the
+/// full one. A batch's parts carry fixed costs for the writer (five files, their fsyncs, a
+/// zstd context per column chunk), which weigh on cases of a fraction of a millisecond: on
+/// the rigid model 1,024-case batches cut the writer's CPU per case by about a third. A
+/// full-model batch of 256 is already a few seconds of work.
+pub fn default_batch_size(spec: &Spec) -> u64 {
+    match spec.analysis.model {
+        Model::Rigid => 1024,
+        Model::Full => 256,
+    }
+}
+
+/// Batches the CPU path computes at once (see `run`): two, so that the pool always has the
+/// next batch's cases to take up while the current one's last cases finish.
+const CPU_BATCHES_IN_FLIGHT: usize = 2;
 
 /// Sub-batches a GPU batch is cut into, so that the GPU works on one while the pool prepares
 /// the next and finishes the previous.
@@ -850,8 +868,8 @@ fn consolidation_due(records: u64, listed: u64) -> bool {
     records * 8 >= listed.max(64)
 }
 
-/// Runs (or resumes) a sweep into `opts.out`. Stops cleanly after the batch in flight when
-/// `stop` becomes true.
+/// Runs (or resumes) a sweep into `opts.out`. Stops cleanly after the batches in flight (two
+/// at most) when `stop` becomes true.
 pub fn run(
     sweep: &Sweep,
     opts: &RunOptions,
@@ -1034,40 +1052,78 @@ pub fn run(
 
         let mut analysis_total = 0.0;
         let mut backend_error = None;
-        for &b in &pending {
-            if stop.load(Ordering::SeqCst) || writer_failed.load(Ordering::SeqCst) {
-                break;
-            }
-            let first = b * batch;
-            let last = ((b + 1) * batch).min(planned);
-            // Shard case j is sweep case index + j·count.
-            let ids: Vec<u64> = (first..last)
+        // Shard case j is sweep case index + j·count.
+        let batch_ids = |b: u64| -> Vec<u64> {
+            (b * batch..((b + 1) * batch).min(planned))
                 .map(|j| shard.index + j * shard.count)
                 .filter(|&k| k < total)
-                .collect();
-            let computed: Vec<(CaseRecord, f64)> = match &opts.gpu {
-                None => pool.install(|| {
-                    ids.par_iter()
-                        .map(|&k| analyse_case(sweep, &design, df.as_ref(), k))
-                        .collect()
-                }),
-                Some(gpu) => {
+                .collect()
+        };
+        let halted = || stop.load(Ordering::SeqCst) || writer_failed.load(Ordering::SeqCst);
+        // Hands a computed batch to the writer; false when the writer has stopped.
+        let mut hand_over = |b: u64, computed: Vec<(CaseRecord, f64)>| {
+            let secs: f64 = computed.iter().map(|c| c.1).sum();
+            analysis_total += secs;
+            let records = computed.into_iter().map(|c| c.0).collect();
+            tx.send((b, records, secs)).is_ok()
+        };
+        match &opts.gpu {
+            None => {
+                // Two batches in flight on the pool: the next one starts as soon as a worker
+                // runs out of the current one's cases (rayon's workers take their own work
+                // before the queued batch), so no core waits at a batch's end while the
+                // other finishes its last case or yields to the writer. Each batch's records
+                // are collected on their own, in case order: its parts are the same.
+                let (design, df) = (&design, df.as_ref());
+                pool.in_place_scope(|scope| {
+                    let mut in_flight = std::collections::VecDeque::new();
+                    let mut next = pending.iter();
+                    loop {
+                        while in_flight.len() < CPU_BATCHES_IN_FLIGHT && !halted() {
+                            let Some(&b) = next.next() else { break };
+                            let ids = batch_ids(b);
+                            let (done, result) = sync_channel(1);
+                            scope.spawn(move |_| {
+                                let computed: Vec<(CaseRecord, f64)> = ids
+                                    .par_iter()
+                                    .map(|&k| analyse_case(sweep, design, df, k))
+                                    .collect();
+                                // The receiver is gone only if the writer failed.
+                                let _ = done.send(computed);
+                            });
+                            in_flight.push_back((b, result));
+                        }
+                        let Some((b, result)) = in_flight.pop_front() else {
+                            break;
+                        };
+                        let computed = result.recv().expect("a started batch is computed");
+                        if writer_failed.load(Ordering::SeqCst) || !hand_over(b, computed) {
+                            break;
+                        }
+                    }
+                });
+            }
+            Some(gpu) => {
+                for &b in &pending {
+                    if halted() {
+                        break;
+                    }
+                    let ids = batch_ids(b);
                     match analyse_batch_gpu(&pool, gpu, sweep, &design, df.as_ref(), &ids) {
-                        Ok(c) => c,
+                        Ok(c) => {
+                            if !hand_over(b, c) {
+                                break;
+                            }
+                        }
                         Err(e) => {
                             backend_error = Some(e);
                             break;
                         }
                     }
                 }
-            };
-            let secs: f64 = computed.iter().map(|c| c.1).sum();
-            analysis_total += secs;
-            let records = computed.into_iter().map(|c| c.0).collect();
-            if tx.send((b, records, secs)).is_err() {
-                break;
             }
         }
+        drop(hand_over);
         drop(tx);
         let joined = writer.join().expect("writer thread does not panic");
         joined.map(|w| (w, analysis_total, backend_error))
