@@ -423,18 +423,6 @@ fn guarded<T>(f: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
     })
 }
 
-/// Cases per batch of a new run when none is given: 1,024 for the rigid model, 256 for the
-/// full one. A batch's parts carry fixed costs for the writer (five files, their fsyncs, a
-/// zstd context per column chunk), which weigh on cases of a fraction of a millisecond: on
-/// the rigid model 1,024-case batches cut the writer's CPU per case by about a third. A
-/// full-model batch of 256 is already a few seconds of work.
-pub fn default_batch_size(spec: &Spec) -> u64 {
-    match spec.analysis.model {
-        Model::Rigid => 1024,
-        Model::Full => 256,
-    }
-}
-
 /// Batches the CPU path computes at once (see `run`): two, so that the pool always has the
 /// next batch's cases to take up while the current one's last cases finish.
 const CPU_BATCHES_IN_FLIGHT: usize = 2;
