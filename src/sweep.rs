@@ -38,7 +38,7 @@ pub struct SweepArgs {
     /// Compute backend for the closed-loop eigenvalues and the frequency responses: auto (a
     /// hardware GPU adapter with f64 shaders if present, else the CPU), cpu, gpu (any adapter
     /// with f64 shaders, software ones included; an error if there is none), or gpu-f32 (any
-    /// adapter, the responses in f32 and the eigenvalues and loci scan on the CPU).
+    /// adapter, the responses and the loci scan in f32, the eigenvalues on the CPU).
     #[arg(long, default_value = "auto")]
     pub backend: disperse_kernels::BackendChoice,
     /// Print the summary as JSON.

@@ -1,7 +1,8 @@
-//! The wgpu backend: L(jω) of a batch by the compute shader `shaders/loop_response.wgsl`, in
-//! f64 where the adapter has `SHADER_F64` (with the loci scan and the eigenvalues on the GPU
-//! too), otherwise in f32 (the same shader with f32 for f64; the loci scan, the eigenvalues and
-//! the scan's columns of L, which the limit-cycle search needs exact, stay on the CPU).
+//! The wgpu backend: L(jω) of a batch by the compute shader `shaders/loop_response.wgsl`, and
+//! the describing-function loci scan, in f64 where the adapter has `SHADER_F64` (with the
+//! eigenvalues on the GPU too), otherwise in f32 (the same shaders with f32 for f64, the scan
+//! widening its boxes for f32's rounding; the eigenvalues and the scan's columns of L, which
+//! the limit-cycle search needs exact, stay on the CPU).
 
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -105,8 +106,8 @@ pub struct GpuBackend {
     pub(crate) device: wgpu::Device,
     pub(crate) queue: wgpu::Queue,
     pipeline: wgpu::ComputePipeline,
-    /// The describing-function loci scan (`shaders/df_scan.wgsl`, see `gpu_scan`); f64 only.
-    pub(crate) scan_pipeline: Option<wgpu::ComputePipeline>,
+    /// The describing-function loci scan (`shaders/df_scan.wgsl`, see `gpu_scan`).
+    pub(crate) scan_pipeline: wgpu::ComputePipeline,
     /// Closed-loop eigenvalues (`shaders/eigenvalues.wgsl`, see `gpu_eigen`); f64 only.
     pub(crate) eigen_pipeline: Option<wgpu::ComputePipeline>,
     adapter: AdapterSummary,
@@ -229,7 +230,7 @@ impl GpuBackend {
         let (pipeline, scan_pipeline, eigen_pipeline) = match precision {
             Precision::F64 => (
                 compile("loop_response.wgsl", SHADER)?,
-                Some(compile("df_scan.wgsl", SCAN_SHADER)?),
+                compile("df_scan.wgsl", SCAN_SHADER)?,
                 Some(compile(
                     "eigenvalues.wgsl",
                     &EIGEN_SHADER.replace(
@@ -242,7 +243,10 @@ impl GpuBackend {
             // its f32 form is the same text with f32 for f64.
             Precision::F32 => (
                 compile("loop_response.wgsl (f32)", &SHADER.replace("f64", "f32"))?,
-                None,
+                compile(
+                    "df_scan.wgsl (f32)",
+                    &crate::gpu_scan::f32_scan_shader(SCAN_SHADER),
+                )?,
                 None,
             ),
         };
@@ -554,10 +558,7 @@ impl Backend for GpuBackend {
         Ok(out)
     }
     fn scan_flags(&self, jobs: &[crate::ScanJob<'_>]) -> Result<Vec<Vec<u8>>, BackendError> {
-        match self.adapter.precision {
-            Precision::F64 => self.scan_flags_gpu(jobs),
-            Precision::F32 => CpuBackend.scan_flags(jobs),
-        }
+        self.scan_flags_gpu(jobs)
     }
     fn eigenvalues(
         &self,
@@ -889,7 +890,7 @@ pub(crate) fn bytes_u32(v: &[u32]) -> Vec<u8> {
 
 impl GpuBackend {
     /// f64 values as the kernels' reals: f64, or rounded to f32.
-    fn real_bytes(&self, v: &[f64]) -> Vec<u8> {
+    pub(crate) fn real_bytes(&self, v: &[f64]) -> Vec<u8> {
         match self.adapter.precision {
             Precision::F64 => bytes_f64(v),
             Precision::F32 => v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect(),

@@ -6,15 +6,36 @@ use std::time::Instant;
 use disperse_engine::describing::ScanDf;
 use faer::c64;
 
-use crate::gpu::{bytes_f64, bytes_u32, Dispatch, GpuBackend};
-use crate::{BackendError, ScanJob};
+use crate::gpu::{bytes_u32, Dispatch, GpuBackend};
+use crate::{BackendError, Precision, ScanJob};
 
 const WORKGROUP: u32 = 64;
 
+/// The scan shader in f32: f32 for f64, its stand-in for infinity within f32's range, and its
+/// boxes widened by 1e-5 of their size instead of 1e-12. Each node's L·N in f32, from L and N
+/// rounded to f32, is within a few units of f32's rounding (6e-8) of |L·N| of the f64 value
+/// in each part, and |L·N|² within a few of |L·N|²: 1e-5 of the box's size (at least the
+/// largest part of a node's L·N over √2) and of the largest |L·N|² covers that many times
+/// over, so every f32 box holds its f64 box and the flags are a superset of the f64 ones. The
+/// search gives the same result for any superset (a flag only lets it look).
+pub(crate) fn f32_scan_shader(f64_source: &str) -> String {
+    let constants = [
+        ("const WIDEN: f64 = 1e-12;", "const WIDEN: f32 = 1e-5;"),
+        ("const BIG: f64 = 1e300;", "const BIG: f32 = 1e30;"),
+    ];
+    let mut source = f64_source.to_owned();
+    for (from, to) in constants {
+        assert!(source.contains(from), "df_scan.wgsl declares `{from}`");
+        source = source.replace(from, to);
+    }
+    source.replace("f64", "f32")
+}
+
 /// Whether L·N can be formed without overflow for every node: the shader has no test for
 /// infinity, so a job that might overflow is flagged everywhere instead (as conservative as
-/// the engine's bounds).
-fn tame(l: &[c64], scan: &ScanDf) -> bool {
+/// the engine's bounds). In f64 the products stay below 1e140, their squares far below the
+/// shader's 1e300; in f32 below 1e14, their squares below 1e28 and the f32 shader's 1e30.
+fn tame(l: &[c64], scan: &ScanDf, precision: Precision) -> bool {
     let big_l = l
         .iter()
         .filter(|z| z.re.is_finite() && z.im.is_finite())
@@ -24,7 +45,11 @@ fn tame(l: &[c64], scan: &ScanDf) -> bool {
         .iter()
         .filter(|z| z.re.is_finite() && z.im.is_finite())
         .fold(0.0f64, |m, z| m.max(z.re.abs() + z.im.abs()));
-    big_l * big_n < 1e140
+    big_l * big_n
+        < match precision {
+            Precision::F64 => 1e140,
+            Precision::F32 => 1e14,
+        }
 }
 
 /// Loop iterations of one invocation of `df_scan.wgsl` (a block of `rows_per_block` rows
@@ -45,7 +70,12 @@ impl GpuBackend {
         &self,
         jobs: &[ScanJob<'_>],
     ) -> Result<Vec<Vec<u8>>, BackendError> {
-        let bytes = |t: &[&ScanDf]| t.iter().map(|t| t.values().len() as u64 * 16).sum::<u64>();
+        let complex = 2 * self.adapter().precision.bytes() as u64;
+        let bytes = |t: &[&ScanDf]| {
+            t.iter()
+                .map(|t| t.values().len() as u64 * complex)
+                .sum::<u64>()
+        };
         let mut out = Vec::with_capacity(jobs.len());
         let mut start = 0;
         while start < jobs.len() {
@@ -123,7 +153,7 @@ impl GpuBackend {
             };
             packed_jobs.push((t * na * nw) as u32);
             packed_jobs.push(lkind.len() as u32);
-            packed_jobs.push(u32::from(!tame(job.l, job.scan)));
+            packed_jobs.push(u32::from(!tame(job.l, job.scan, self.adapter().precision)));
             for z in job.l {
                 let finite = z.re.is_finite() && z.im.is_finite();
                 lvals.push(if finite { z.re } else { 0.0 });
@@ -136,7 +166,11 @@ impl GpuBackend {
         let per_dispatch = (self.max_binding / (words as u64 * 4))
             .min(65_535 * u64::from(WORKGROUP))
             .min(ntasks as u64) as usize;
-        for (what, bytes) in [("N values", nvals.len() * 8), ("L values", lvals.len() * 8)] {
+        let real = self.adapter().precision.bytes();
+        for (what, bytes) in [
+            ("N values", nvals.len() * real),
+            ("L values", lvals.len() * real),
+        ] {
             if bytes as u64 > self.max_binding {
                 return Err(BackendError::TooLarge(format!(
                     "loci scan {what}: {bytes} bytes, the adapter binds at most {}",
@@ -144,17 +178,15 @@ impl GpuBackend {
                 )));
             }
         }
-        let b_nvals = self.storage_buffer("scan nvals", &bytes_f64(&nvals));
+        let b_nvals = self.storage_buffer("scan nvals", &self.real_bytes(&nvals));
         let b_nkind = self.storage_buffer("scan nkind", &bytes_u32(&nkind));
         let b_jobs = self.storage_buffer("scan jobs", &bytes_u32(&packed_jobs));
-        let b_lvals = self.storage_buffer("scan lvals", &bytes_f64(&lvals));
+        let b_lvals = self.storage_buffer("scan lvals", &self.real_bytes(&lvals));
         let b_lkind = self.storage_buffer("scan lkind", &bytes_u32(&lkind));
         let (out, readback) = self.result_buffers("scan out", (per_dispatch * words * 4) as u64);
         let params = self.params_buffer("scan params");
         let bind = self.bind_in_order(
-            self.scan_pipeline
-                .as_ref()
-                .expect("the loci scan runs on f64 adapters"),
+            &self.scan_pipeline,
             "df_scan",
             &[
                 &b_nvals, &b_nkind, &b_jobs, &b_lvals, &b_lkind, &out, &params,
@@ -181,10 +213,7 @@ impl GpuBackend {
             ];
             self.queue.write_buffer(&params, 0, &bytes_u32(&p));
             let dispatch = Dispatch {
-                pipeline: self
-                    .scan_pipeline
-                    .as_ref()
-                    .expect("the loci scan runs on f64 adapters"),
+                pipeline: &self.scan_pipeline,
                 bind: &bind,
                 workgroups: (n as u32).div_ceil(WORKGROUP),
                 out: &out,

@@ -20,9 +20,9 @@
 //! `disperse_sweeps::runner` for how a sweep pipelines them.
 //!
 //! The GPU backend runs all three in f64 on adapters with `SHADER_F64`; with
-//! [`Precision::F32`] (`--backend gpu-f32`) it runs the responses alone, in f32, and leaves
-//! the eigenvalues, the loci scan and the responses marked [`ResponseJob::f64_from`] to the
-//! CPU.
+//! [`Precision::F32`] (`--backend gpu-f32`) it runs the responses and the loci scan in f32
+//! (the scan's boxes widened for f32's rounding, so that its flags hold the f64 ones) and
+//! leaves the eigenvalues and the responses marked [`ResponseJob::f64_from`] to the CPU.
 
 use std::fmt;
 

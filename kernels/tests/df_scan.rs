@@ -2,7 +2,8 @@
 //! engine's [`ScanDf::exact_flags`] bit for bit, on synthetic scans built to take every
 //! path (a dead zone where N vanishes, non-finite N and L, two tables in one batch, a last
 //! block shorter than the others) and on the nominal Shuttle's RCS loops, where the
-//! limit-cycle results with the GPU's flags equal the analysis's own.
+//! limit-cycle results with the GPU's flags equal the analysis's own. In f32 the flags hold
+//! the exact ones (on these jobs they equal them) and give the same limit-cycle results.
 //!
 //! Runs on any adapter with f64 shaders (Mesa lavapipe in CI); without one the test fails and
 //! says what to install.
@@ -44,12 +45,10 @@ fn synthetic_scan(lag: f64) -> ScanDf {
     ScanDf::new(values, &o).unwrap()
 }
 
-#[test]
-fn gpu_loci_scan_equals_the_exact_flags() {
-    let scans = [synthetic_scan(0.0), synthetic_scan(0.4)];
-    let freqs: Vec<f64> = scans[0].freqs().to_vec();
-    // Type-1 loops K·e^{−jωτ}/(jω(jω + 1)) across gains that put −1/N inside, at and outside
-    // the scan, one with L infinite at a column.
+/// The synthetic jobs of [`gpu_loci_scan_equals_the_exact_flags`]: type-1 loops
+/// K·e^{−jωτ}/(jω(jω + 1)) across gains that put −1/N inside, at and outside the scan, one
+/// with L infinite at a column.
+fn synthetic_loops(freqs: &[f64]) -> Vec<Vec<c64>> {
     let mut loops: Vec<Vec<c64>> = Vec::new();
     for k in [0.01, 0.3, 1.0, 3.0, 10.0, 100.0] {
         for tau in [0.0, 0.2] {
@@ -65,6 +64,13 @@ fn gpu_loci_scan_equals_the_exact_flags() {
         }
     }
     loops[3][7] = c64::new(f64::INFINITY, 0.0);
+    loops
+}
+
+#[test]
+fn gpu_loci_scan_equals_the_exact_flags() {
+    let scans = [synthetic_scan(0.0), synthetic_scan(0.4)];
+    let loops = synthetic_loops(scans[0].freqs());
     let jobs: Vec<ScanJob<'_>> = loops
         .iter()
         .enumerate()
@@ -138,4 +144,79 @@ fn shuttle_limit_cycle_check_with_gpu_flags_equals_the_analysis() {
     let own = p.finish(None, Some(&df)).unwrap();
     assert_eq!(with_gpu.limit_cycles.len(), 8);
     assert_eq!(with_gpu, own);
+}
+
+/// Flags `f32` hold every flag of `exact` (a superset, which the search treats the same);
+/// returns how many (block, column) entries have a flag more.
+fn superset(f32: &[u8], exact: &[u8], what: &str) -> usize {
+    assert_eq!(f32.len(), exact.len(), "{what}");
+    for (k, (&a, &b)) in f32.iter().zip(exact).enumerate() {
+        assert_eq!(a & b, b, "{what}: entry {k}: f32 {a:03b}, f64 {b:03b}");
+    }
+    f32.iter().zip(exact).filter(|(a, b)| a != b).count()
+}
+
+#[test]
+fn f32_loci_scan_flags_a_superset_and_the_same_limit_cycles() {
+    let g = disperse_kernels::GpuBackend::with_precision(true, disperse_kernels::Precision::F32)
+        .expect("an adapter (any precision)");
+    // Synthetic: every job's f32 flags contain the exact f64 ones, and drop none of the
+    // blocks that are clear (the widening is 1e-5 of a box, not a flag everywhere).
+    let scans = [synthetic_scan(0.0), synthetic_scan(0.4)];
+    let loops = synthetic_loops(scans[0].freqs());
+    let jobs: Vec<ScanJob<'_>> = loops
+        .iter()
+        .enumerate()
+        .map(|(i, l)| ScanJob {
+            scan: &scans[i % 2],
+            l,
+        })
+        .collect();
+    let flags = g.scan_flags(&jobs).unwrap();
+    let (mut extra, mut entries) = (0, 0);
+    for (i, (f, job)) in flags.iter().zip(&jobs).enumerate() {
+        let exact = job.scan.exact_flags(job.l);
+        extra += superset(f, &exact, &format!("job {i}"));
+        entries += f.len();
+        assert!(f.contains(&0), "job {i}: every block flagged");
+    }
+    assert!(
+        extra * 20 < entries,
+        "{extra} of {entries} entries flagged more"
+    );
+
+    // The Shuttle's RCS loops: with the f32 flags the limit-cycle check gives the analysis's
+    // own result.
+    let (_, v) = disperse_engine::vehicle::builtin("shuttle-entry").unwrap();
+    let d = disperse_engine::control::design(&v).unwrap();
+    let mix = disperse_engine::plant::mixing(&v).unwrap();
+    let df =
+        disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
+    let opts = AnalysisOptions::rigid(&v);
+    let p = prepare_case(&v, &d, &opts).unwrap();
+    let w = disperse_engine::limitcycle::scan_frequencies(&df).unwrap();
+    let l: Vec<_> = w.iter().map(|&w| p.model.loop_matrix(w)).collect();
+    let pairs = rcs_check_pairs();
+    let mut per_pair = vec![Vec::new(); pairs.len()];
+    for (k, (_, lp, others)) in pairs.iter().enumerate() {
+        let Some(scan) = disperse_engine::limitcycle::scan_values(&df, lp.index()) else {
+            continue;
+        };
+        let lw: Vec<c64> = l
+            .iter()
+            .map(|l| schur_loop(l, lp.index(), others))
+            .collect();
+        let f = g
+            .scan_flags(&[ScanJob { scan, l: &lw }])
+            .unwrap()
+            .pop()
+            .unwrap();
+        superset(&f, &scan.exact_flags(&lw), &format!("pair {k}"));
+        per_pair[k] = f;
+    }
+    let with_f32 = prepare_case(&v, &d, &opts)
+        .unwrap()
+        .finish_with_scan_flags(None, Some(&df), Some(per_pair))
+        .unwrap();
+    assert_eq!(with_f32, p.finish(None, Some(&df)).unwrap());
 }
