@@ -34,7 +34,8 @@ pub(crate) fn f32_scan_shader(f64_source: &str) -> String {
 /// Whether L·N can be formed without overflow for every node: the shader has no test for
 /// infinity, so a job that might overflow is flagged everywhere instead (as conservative as
 /// the engine's bounds). In f64 the products stay below 1e140, their squares far below the
-/// shader's 1e300; in f32 below 1e14, their squares below 1e28 and the f32 shader's 1e30.
+/// shader's 1e300; in f32 below 1e14, their squares below 1e28 and the f32 shader's 1e30,
+/// and L and N are finite once rounded to f32.
 fn tame(l: &[c64], scan: &ScanDf, precision: Precision) -> bool {
     let big_l = l
         .iter()
@@ -45,11 +46,11 @@ fn tame(l: &[c64], scan: &ScanDf, precision: Precision) -> bool {
         .iter()
         .filter(|z| z.re.is_finite() && z.im.is_finite())
         .fold(0.0f64, |m, z| m.max(z.re.abs() + z.im.abs()));
-    big_l * big_n
-        < match precision {
-            Precision::F64 => 1e140,
-            Precision::F32 => 1e14,
-        }
+    match precision {
+        Precision::F64 => big_l * big_n < 1e140,
+        // L and N must also fit f32 themselves (an infinite N times a zero L is NaN).
+        Precision::F32 => big_l < 1e30 && big_n < 1e30 && big_l * big_n < 1e14,
+    }
 }
 
 /// Loop iterations of one invocation of `df_scan.wgsl` (a block of `rows_per_block` rows
