@@ -721,7 +721,7 @@ impl Packed {
     /// The most loop iterations any one invocation may be charged with. A workgroup's
     /// invocations run in SIMD bundles that share llvmpipe's count: cases of one structure
     /// run the same loops the same number of times (the count already takes every branch
-    /// that holds loops), but where a group spans cases (consecutive tasks) of different
+    /// on values that holds loops), but where a group spans cases (consecutive tasks) of different
     /// structures, their loops add up, so a group's bound is the sum over the structures
     /// it touches.
     fn workgroup_loop_bound(&self) -> u64 {
