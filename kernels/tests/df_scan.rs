@@ -67,18 +67,82 @@ fn synthetic_loops(freqs: &[f64]) -> Vec<Vec<c64>> {
     loops
 }
 
-#[test]
-fn gpu_loci_scan_equals_the_exact_flags() {
-    let scans = [synthetic_scan(0.0), synthetic_scan(0.4)];
-    let loops = synthetic_loops(scans[0].freqs());
-    let jobs: Vec<ScanJob<'_>> = loops
+/// One job per synthetic loop, alternating between the two scans.
+fn synthetic_jobs<'a>(scans: &'a [ScanDf; 2], loops: &'a [Vec<c64>]) -> Vec<ScanJob<'a>> {
+    loops
         .iter()
         .enumerate()
         .map(|(i, l)| ScanJob {
             scan: &scans[i % 2],
             l,
         })
-        .collect();
+        .collect()
+}
+
+/// The nominal Shuttle's rigid case with its describing-function tables, and each RCS
+/// loop/configuration pair's L at the scan columns ([`rcs_check_pairs`] order).
+struct ShuttleLoops {
+    v: disperse_engine::vehicle::Vehicle,
+    d: disperse_engine::control::Design,
+    df: disperse_engine::limitcycle::RcsDescribing,
+    opts: AnalysisOptions,
+    loops: Vec<Vec<c64>>,
+}
+
+impl ShuttleLoops {
+    fn nominal() -> ShuttleLoops {
+        let (_, v) = disperse_engine::vehicle::builtin("shuttle-entry").unwrap();
+        let d = disperse_engine::control::design(&v).unwrap();
+        let mix = disperse_engine::plant::mixing(&v).unwrap();
+        let df =
+            disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
+        let opts = AnalysisOptions::rigid(&v);
+        let p = prepare_case(&v, &d, &opts).unwrap();
+        let w = disperse_engine::limitcycle::scan_frequencies(&df).unwrap();
+        let l: Vec<_> = w.iter().map(|&w| p.model.loop_matrix(w)).collect();
+        let loops = rcs_check_pairs()
+            .iter()
+            .map(|(_, lp, others)| {
+                l.iter()
+                    .map(|l| schur_loop(l, lp.index(), others))
+                    .collect()
+            })
+            .collect();
+        ShuttleLoops {
+            v,
+            d,
+            df,
+            opts,
+            loops,
+        }
+    }
+
+    /// The scan job of pair `k`; `None` where its axis has no scan (Nz fires no jet).
+    fn job(&self, k: usize) -> Option<ScanJob<'_>> {
+        let axis = rcs_check_pairs()[k].1.index();
+        disperse_engine::limitcycle::scan_values(&self.df, axis).map(|scan| ScanJob {
+            scan,
+            l: &self.loops[k],
+        })
+    }
+
+    /// The case's analysis with these per-pair flags equals its analysis with its own.
+    fn assert_same_analysis(&self, per_pair: Vec<Vec<u8>>) {
+        let prepared = || prepare_case(&self.v, &self.d, &self.opts).unwrap();
+        let with_flags = prepared()
+            .finish_with_scan_flags(None, Some(&self.df), Some(per_pair))
+            .unwrap();
+        let own = prepared().finish(None, Some(&self.df)).unwrap();
+        assert_eq!(with_flags.limit_cycles.len(), 8);
+        assert_eq!(with_flags, own);
+    }
+}
+
+#[test]
+fn gpu_loci_scan_equals_the_exact_flags() {
+    let scans = [synthetic_scan(0.0), synthetic_scan(0.4)];
+    let loops = synthetic_loops(scans[0].freqs());
+    let jobs = synthetic_jobs(&scans, &loops);
     let on_gpu = gpu().scan_flags(&jobs).unwrap();
     let on_cpu = CpuBackend.scan_flags(&jobs).unwrap();
     let mut seen = 0u8;
@@ -98,52 +162,20 @@ fn gpu_loci_scan_equals_the_exact_flags() {
 
 #[test]
 fn shuttle_limit_cycle_check_with_gpu_flags_equals_the_analysis() {
-    let (_, v) = disperse_engine::vehicle::builtin("shuttle-entry").unwrap();
-    let d = disperse_engine::control::design(&v).unwrap();
-    let mix = disperse_engine::plant::mixing(&v).unwrap();
-    let df =
-        disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
-    let opts = AnalysisOptions::rigid(&v);
-    let p = prepare_case(&v, &d, &opts).unwrap();
-    let w = disperse_engine::limitcycle::scan_frequencies(&df).unwrap();
-    let l: Vec<_> = w.iter().map(|&w| p.model.loop_matrix(w)).collect();
-    let pairs = rcs_check_pairs();
-    let loops: Vec<(usize, Vec<c64>)> = pairs
-        .iter()
-        .enumerate()
-        .map(|(k, (_, lp, others))| {
-            (
-                k,
-                l.iter()
-                    .map(|l| schur_loop(l, lp.index(), others))
-                    .collect(),
-            )
-        })
-        .collect();
-    let jobs: Vec<(usize, ScanJob<'_>)> = loops
-        .iter()
-        .filter_map(|(k, lw)| {
-            let axis = pairs[*k].1.index();
-            disperse_engine::limitcycle::scan_values(&df, axis)
-                .map(|scan| (*k, ScanJob { scan, l: lw }))
-        })
+    let shuttle = ShuttleLoops::nominal();
+    let jobs: Vec<(usize, ScanJob<'_>)> = (0..shuttle.loops.len())
+        .filter_map(|k| shuttle.job(k).map(|j| (k, j)))
         .collect();
     // Roll, pitch and yaw in both configurations; Nz fires no jet and has no scan.
     assert_eq!(jobs.len(), 6);
     let scan_jobs: Vec<ScanJob<'_>> = jobs.iter().map(|j| j.1).collect();
     let flags = gpu().scan_flags(&scan_jobs).unwrap();
-    let mut per_pair = vec![Vec::new(); pairs.len()];
+    let mut per_pair = vec![Vec::new(); shuttle.loops.len()];
     for ((k, job), f) in jobs.iter().zip(flags) {
         assert_eq!(f, job.scan.exact_flags(job.l), "pair {k}");
         per_pair[*k] = f;
     }
-    let with_gpu = prepare_case(&v, &d, &opts)
-        .unwrap()
-        .finish_with_scan_flags(None, Some(&df), Some(per_pair))
-        .unwrap();
-    let own = p.finish(None, Some(&df)).unwrap();
-    assert_eq!(with_gpu.limit_cycles.len(), 8);
-    assert_eq!(with_gpu, own);
+    shuttle.assert_same_analysis(per_pair);
 }
 
 /// Flags `f32` hold every flag of `exact` (a superset, which the search treats the same);
@@ -164,14 +196,7 @@ fn f32_loci_scan_flags_a_superset_and_the_same_limit_cycles() {
     // blocks that are clear (the widening is 1e-5 of a box, not a flag everywhere).
     let scans = [synthetic_scan(0.0), synthetic_scan(0.4)];
     let loops = synthetic_loops(scans[0].freqs());
-    let jobs: Vec<ScanJob<'_>> = loops
-        .iter()
-        .enumerate()
-        .map(|(i, l)| ScanJob {
-            scan: &scans[i % 2],
-            l,
-        })
-        .collect();
+    let jobs = synthetic_jobs(&scans, &loops);
     let flags = g.scan_flags(&jobs).unwrap();
     let (mut extra, mut entries) = (0, 0);
     for (i, (f, job)) in flags.iter().zip(&jobs).enumerate() {
@@ -187,36 +212,13 @@ fn f32_loci_scan_flags_a_superset_and_the_same_limit_cycles() {
 
     // The Shuttle's RCS loops: with the f32 flags the limit-cycle check gives the analysis's
     // own result.
-    let (_, v) = disperse_engine::vehicle::builtin("shuttle-entry").unwrap();
-    let d = disperse_engine::control::design(&v).unwrap();
-    let mix = disperse_engine::plant::mixing(&v).unwrap();
-    let df =
-        disperse_engine::limitcycle::rcs_describing(&mix, &v.rcs, &Default::default()).unwrap();
-    let opts = AnalysisOptions::rigid(&v);
-    let p = prepare_case(&v, &d, &opts).unwrap();
-    let w = disperse_engine::limitcycle::scan_frequencies(&df).unwrap();
-    let l: Vec<_> = w.iter().map(|&w| p.model.loop_matrix(w)).collect();
-    let pairs = rcs_check_pairs();
-    let mut per_pair = vec![Vec::new(); pairs.len()];
-    for (k, (_, lp, others)) in pairs.iter().enumerate() {
-        let Some(scan) = disperse_engine::limitcycle::scan_values(&df, lp.index()) else {
-            continue;
-        };
-        let lw: Vec<c64> = l
-            .iter()
-            .map(|l| schur_loop(l, lp.index(), others))
-            .collect();
-        let f = g
-            .scan_flags(&[ScanJob { scan, l: &lw }])
-            .unwrap()
-            .pop()
-            .unwrap();
-        superset(&f, &scan.exact_flags(&lw), &format!("pair {k}"));
-        per_pair[k] = f;
+    let shuttle = ShuttleLoops::nominal();
+    let mut per_pair = vec![Vec::new(); shuttle.loops.len()];
+    for (k, flags) in per_pair.iter_mut().enumerate() {
+        let Some(job) = shuttle.job(k) else { continue };
+        let f = g.scan_flags(&[job]).unwrap().pop().unwrap();
+        superset(&f, &job.scan.exact_flags(job.l), &format!("pair {k}"));
+        *flags = f;
     }
-    let with_f32 = prepare_case(&v, &d, &opts)
-        .unwrap()
-        .finish_with_scan_flags(None, Some(&df), Some(per_pair))
-        .unwrap();
-    assert_eq!(with_f32, p.finish(None, Some(&df)).unwrap());
+    shuttle.assert_same_analysis(per_pair);
 }
