@@ -15,6 +15,14 @@ use disperse_engine::plant::{build_plant, DelayModel, PlantOptions};
 use disperse_engine::vehicle::{self, Vehicle};
 use serde_json::json;
 
+/// mimalloc (its v2 line) instead of glibc's malloc. A sweep allocates per case in two worker
+/// threads and frees the records in the writer: with glibc's arenas the allocator took ~12 %
+/// of a rigid sweep's CPU samples and peak RSS grew with the run (+11 % from 10³ to 10⁵
+/// cases); with mimalloc ~4 %, and the peak stays flat (~47 MiB, held in its per-thread
+/// segments). mimalloc's v3 line grew with the run as glibc did.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 mod bench;
 mod gate;
 mod query;

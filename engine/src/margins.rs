@@ -252,7 +252,14 @@ impl Point {
     /// `ln|L|`, clamped so that an exact zero of `L` stays a (very small) finite gain rather
     /// than poisoning the interpolation with `−∞`.
     fn log_mag(&self) -> f64 {
-        self.l.norm().max(f64::MIN_POSITIVE).ln()
+        // ½·ln|L|² where |L|² can neither overflow nor underflow: no `hypot` (the searches
+        // take this at every sample they look at).
+        let m2 = self.l.norm_sqr();
+        if m2 > 1e-290 && m2 < 1e290 {
+            0.5 * m2.ln()
+        } else {
+            self.l.norm().max(f64::MIN_POSITIVE).ln()
+        }
     }
 
     /// `arg(−L)` in `(−π, π]`: the angle of the locus from the negative real axis. Zero exactly
@@ -1411,6 +1418,12 @@ pub fn refine_grid(
         eval(wk, &mut v[k * width..(k + 1) * width]);
     }
     let cos_turn = GRID_MAX_TURN_RAD.cos();
+    // |ln|b| − ln|a|| > step ⇔ |b|²/|a|² outside [e^(−2·step), e^(2·step)]: no logarithm per
+    // interval and response.
+    let (ratio_lo, ratio_hi) = (
+        (-2.0 * GRID_MAX_LN_GAIN_STEP).exp(),
+        (2.0 * GRID_MAX_LN_GAIN_STEP).exp(),
+    );
     let too_coarse = |a: &[c64], b: &[c64]| {
         a.iter().zip(b).any(|(a, b)| {
             let (ma, mb) = (a.norm_sqr(), b.norm_sqr());
@@ -1419,7 +1432,8 @@ pub fn refine_grid(
             }
             // Re(b·conj a) = |a||b|·cos(turn).
             let dot = b.re * a.re + b.im * a.im;
-            dot < cos_turn * (ma * mb).sqrt() || 0.5 * (mb / ma).ln().abs() > GRID_MAX_LN_GAIN_STEP
+            let ratio = mb / ma;
+            dot < cos_turn * (ma * mb).sqrt() || ratio > ratio_hi || ratio < ratio_lo
         })
     };
     // `open[k]`: the interval ending at point k has yet to be checked.
