@@ -226,7 +226,8 @@ fn spawn_sweep(spec: &str, out: &Path, resume: bool) -> std::process::Child {
         .unwrap()
 }
 
-/// Starts a sweep, lets it run for `after`, then sends `signal`; returns the exit status.
+/// Starts a sweep, lets it run for `after` from the moment it catches SIGTERM, then sends
+/// `signal`; returns the exit status.
 fn run_and_signal(
     spec: &str,
     out: &Path,
@@ -235,9 +236,32 @@ fn run_and_signal(
     signal: i32,
 ) -> Option<i32> {
     let mut child = spawn_sweep(spec, out, resume);
+    wait_for_stop_handler(&mut child);
     std::thread::sleep(after);
     unsafe { libc::kill(child.id() as i32, signal) };
     child.wait().unwrap().code()
+}
+
+/// Waits until the child catches SIGTERM (`SigCgt` of `/proc/PID/status`), or has exited. A
+/// signal before the process installs its handler, a few ms into its start, ends it by the
+/// default action, before it has read its spec: a loaded machine can take longer than the
+/// shortest delays of the kill test to get there, so the delays count from here.
+fn wait_for_stop_handler(child: &mut std::process::Child) {
+    let status = format!("/proc/{}/status", child.id());
+    let t0 = std::time::Instant::now();
+    loop {
+        let caught = std::fs::read_to_string(&status).ok().and_then(|s| {
+            let mask = s.lines().find_map(|l| l.strip_prefix("SigCgt:"))?;
+            u64::from_str_radix(mask.trim(), 16).ok()
+        });
+        if caught.is_some_and(|m| m & (1 << (libc::SIGTERM - 1)) != 0)
+            || child.try_wait().unwrap().is_some()
+        {
+            return;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "no stop handler");
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
 
 /// Starts a sweep in batches of 5 and SIGKILLs it once `done` cases are committed (at once

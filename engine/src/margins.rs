@@ -106,6 +106,8 @@ const SCREEN_ERROR_FACTOR: f64 = 4.0;
 const SCREEN_MAX_ERROR: f64 = 0.05;
 /// Samples of the model across the two intervals (before a golden-section polish).
 const SCREEN_POINTS: usize = 64;
+/// Golden-section steps that polish the best of those samples.
+const SCREEN_POLISH_STEPS: usize = 24;
 
 /// Location tolerance of an extremum search in `ln ω`. What the searches need is the
 /// extremum's *value*, which is accurate to `½·f''·tol²`: about a resonance peak of damping ζ,
@@ -605,18 +607,24 @@ impl LocalModel {
         if pole_w > 0.0 && (pole_w.ln() - 0.5 * (xa + xb)).abs() < 0.5 * (xb - xa) {
             consider(pole_w.ln(), &mut best);
         }
+        // Golden section on [a, b] with interior points u < v: keep the side of the lower
+        // one, whose point is then an interior point of the new bracket (one evaluation per
+        // step). 24 steps narrow the bracket of two sample steps to ~1e-5 of it.
         let (mut a, mut b) = ((best.0 - step).max(xa), (best.0 + step).min(xb));
-        for _ in 0..40 {
-            let (u, v) = (b - GOLDEN_FRACTION * (b - a), a + GOLDEN_FRACTION * (b - a));
-            let (fu, fv) = (value(u), value(v));
-            best.1 = best.1.min(fu).min(fv);
+        let (mut u, mut v) = (a + GOLDEN_FRACTION * (b - a), b - GOLDEN_FRACTION * (b - a));
+        let (mut fu, mut fv) = (value(u), value(v));
+        for _ in 0..SCREEN_POLISH_STEPS {
             if fu < fv {
-                b = v;
+                (b, v, fv) = (v, u, fu);
+                u = a + GOLDEN_FRACTION * (b - a);
+                fu = value(u);
             } else {
-                a = u;
+                (a, u, fu) = (u, v, fv);
+                v = b - GOLDEN_FRACTION * (b - a);
+                fv = value(v);
             }
         }
-        best.1
+        best.1.min(fu).min(fv)
     }
 }
 
@@ -2029,6 +2037,40 @@ mod tests {
             m_blind.evaluations - grid.len()
         );
         assert!(m.evaluations - m_blind.evaluations < 60 * 2);
+    }
+
+    #[test]
+    fn local_model_lowest_finds_the_minimum_between_its_samples() {
+        // A lightly damped one-pole model, L = a₀/(1 + b₁s): near the pole the locus sweeps
+        // half a circle, and the angle of −L from the negative real axis passes through 0
+        // where the locus crosses it, away from the pole frequency and between the screen's
+        // samples. The screen's minimum must find that zero, far closer than the samples do.
+        let wk = 2.0;
+        let model = LocalModel {
+            wk,
+            a0: c64::new(-1.0, -0.3),
+            a1: c64::new(0.0, 0.0),
+            // Pole at s = −1/b₁ = (−0.004 + 1.0137j): ω ≈ 2.027 rad/s, ζ ≈ 0.004; the locus
+            // crosses the axis at ω ≈ 2.001 rad/s.
+            b1: -c64::new(1.0, 0.0) / c64::new(-0.004, 1.0137),
+        };
+        let objective = |p: &Point| p.angle_from_negative_axis().abs();
+        let at = |x: f64| {
+            let w = x.exp();
+            objective(&Point { x, w, l: model.at(w) })
+        };
+        let (xa, xb) = (1.5f64.ln(), 3.0f64.ln());
+        let n = 2_000_000;
+        let dense = (0..=n)
+            .map(|i| at(xa + (xb - xa) * i as f64 / n as f64))
+            .fold(f64::INFINITY, f64::min);
+        let sampled = (0..=SCREEN_POINTS)
+            .map(|i| at(xa + (xb - xa) * i as f64 / SCREEN_POINTS as f64))
+            .fold(f64::INFINITY, f64::min);
+        let lowest = model.lowest(xa, xb, &objective);
+        assert!(dense < 1e-4, "the locus crosses the axis: {dense}");
+        assert!(sampled > 1e-2, "between samples: {sampled}");
+        assert!(lowest >= 0.0 && lowest <= dense + 1e-6, "lowest {lowest}, dense {dense}");
     }
 
     #[test]
