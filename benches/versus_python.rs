@@ -11,6 +11,10 @@ use disperse_engine::control::{closed_loop, design, open_loop_ss, CONFIGS};
 use disperse_engine::plant::DelayModel;
 use disperse_engine::vehicle::builtin;
 
+// The allocator of the `disperse` binary (see `src/main.rs`).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     let (_, v) = builtin("shuttle-entry").unwrap();
     let d = design(&v).unwrap();

@@ -9,6 +9,10 @@ use disperse_engine::control::design;
 use disperse_engine::vehicle::builtin;
 use std::hint::black_box;
 
+// The allocator of the `disperse` binary, so that these are the times it runs at.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn analysis(c: &mut Criterion) {
     let (_, v) = builtin("shuttle-entry").unwrap();
     let d = design(&v).unwrap();

@@ -793,15 +793,21 @@ fn closed_set_round_sized(l: &LoopMatrix, set: &[usize]) -> [c64; 7] {
     match set.len() {
         1 => widen(closed_set_round_impl::<1, 4>(l, set)),
         2 => widen(closed_set_round_impl::<2, 4>(l, set)),
-        3 => widen(closed_set_round_impl::<3, 8>(l, set)),
-        4 => widen(closed_set_round_impl::<4, 8>(l, set)),
-        5 => widen(closed_set_round_impl::<5, 12>(l, set)),
-        6 => widen(closed_set_round_impl::<6, 12>(l, set)),
-        7 => widen(closed_set_round_impl::<7, 16>(l, set)),
+        3 => widen(closed_set_round_impl::<3, 4>(l, set)),
+        4 => widen(closed_set_round_impl::<4, 4>(l, set)),
+        5 => widen(closed_set_round_impl::<5, 8>(l, set)),
+        6 => widen(closed_set_round_impl::<6, 8>(l, set)),
+        7 => widen(closed_set_round_impl::<7, 8>(l, set)),
         k => panic!("a set of {k} loops: there are 1 to 7"),
     }
 }
 
+/// Gauss–Jordan inversion in place: at each step the pivot column's own lanes take the
+/// inverse's column (the pivot entry set to 1 before the row is scaled, the others' to 0
+/// before they are eliminated), so a row is `K` lanes wide instead of the `2K` of [A | I], and
+/// the row interchanges are undone on the columns at the end. Each entry of the inverse goes
+/// through the same operations as in [A | I], so the result is the same to the bit for finite
+/// inputs (see the tests).
 #[allow(clippy::needless_range_loop)] // rows and lanes by index
 #[inline(always)]
 fn closed_set_round_impl<const K: usize, const W: usize>(
@@ -818,8 +824,8 @@ fn closed_set_round_impl<const K: usize, const W: usize>(
             im[r][c] = v.im;
         }
         re[r][r] += 1.0;
-        re[r][K + r] = 1.0;
     }
+    let mut pivots = [0usize; K];
     for col in 0..K {
         // Pivot: the largest |Re| + |Im| from row `col` down; `!(v <= best)` also moves a NaN
         // to the pivot, so that it propagates to the result.
@@ -833,9 +839,12 @@ fn closed_set_round_impl<const K: usize, const W: usize>(
                 best = v;
             }
         }
+        pivots[col] = piv;
         re.swap(col, piv);
         im.swap(col, piv);
         let inv = c64::new(re[col][col], im[col][col]).inv();
+        re[col][col] = 1.0;
+        im[col][col] = 0.0;
         let (pr, pi) = (re[col], im[col]);
         let (mut sr, mut si) = ([0.0; W], [0.0; W]);
         for e in 0..W {
@@ -846,20 +855,32 @@ fn closed_set_round_impl<const K: usize, const W: usize>(
         im[col] = si;
         for r in (0..K).filter(|&r| r != col) {
             let (fr, fi) = (re[r][col], im[r][col]);
+            re[r][col] = 0.0;
+            im[r][col] = 0.0;
             for e in 0..W {
                 re[r][e] -= fr * sr[e] - fi * si[e];
                 im[r][e] -= fr * si[e] + fi * sr[e];
             }
         }
     }
-    // W[m][i] is at (re, im)[m][K + i].
+    // Row interchange `col ↔ pivots[col]` of A is a column interchange of A⁻¹, last first.
+    for col in (0..K).rev() {
+        let p = pivots[col];
+        if p != col {
+            for r in 0..K {
+                re[r].swap(col, p);
+                im[r].swap(col, p);
+            }
+        }
+    }
+    // W = (I + L_SS)⁻¹: W[m][i] is at (re, im)[m][i].
     let mut out = [c64::new(0.0, 0.0); K];
     for i in 0..K {
         let mut num = c64::new(0.0, 0.0);
         for m in 0..K {
-            num += l[set[i]][set[m]] * c64::new(re[m][K + i], im[m][K + i]);
+            num += l[set[i]][set[m]] * c64::new(re[m][i], im[m][i]);
         }
-        out[i] = num / c64::new(re[i][K + i], im[i][K + i]);
+        out[i] = num / c64::new(re[i][i], im[i][i]);
     }
     out
 }
@@ -1459,9 +1480,69 @@ mod tests {
         assert_eq!(supplied, here);
     }
 
-    /// The loops of a set from one inverse equal their Schur complements by faer's LU, on
-    /// random L (with zero leading pivots, so that rows must be exchanged) and on L with small
-    /// loops (|L| ~ 1e-6, where 1/Wᵢᵢ − 1 would lose six digits).
+    /// The Gauss–Jordan elimination on [I + L_SS | I] that `closed_set_round` replaced.
+    #[allow(clippy::needless_range_loop)] // rows and lanes by index
+    fn augmented_round<const K: usize, const W: usize>(l: &LoopMatrix, set: &[usize]) -> [c64; K] {
+        let set: &[usize; K] = set.try_into().expect("K loops");
+        let mut re = [[0.0f64; W]; K];
+        let mut im = [[0.0f64; W]; K];
+        for r in 0..K {
+            for c in 0..K {
+                let v = l[set[r]][set[c]];
+                re[r][c] = v.re;
+                im[r][c] = v.im;
+            }
+            re[r][r] += 1.0;
+            re[r][K + r] = 1.0;
+        }
+        for col in 0..K {
+            // Pivot: the largest |Re| + |Im| from row `col` down; `!(v <= best)` also moves a NaN
+            // to the pivot, so that it propagates to the result.
+            let mut piv = col;
+            let mut best = re[col][col].abs() + im[col][col].abs();
+            for r in col + 1..K {
+                let v = re[r][col].abs() + im[r][col].abs();
+                #[allow(clippy::neg_cmp_op_on_partial_ord)]
+                if !(v <= best) {
+                    piv = r;
+                    best = v;
+                }
+            }
+            re.swap(col, piv);
+            im.swap(col, piv);
+            let inv = c64::new(re[col][col], im[col][col]).inv();
+            let (pr, pi) = (re[col], im[col]);
+            let (mut sr, mut si) = ([0.0; W], [0.0; W]);
+            for e in 0..W {
+                sr[e] = inv.re * pr[e] - inv.im * pi[e];
+                si[e] = inv.re * pi[e] + inv.im * pr[e];
+            }
+            re[col] = sr;
+            im[col] = si;
+            for r in (0..K).filter(|&r| r != col) {
+                let (fr, fi) = (re[r][col], im[r][col]);
+                for e in 0..W {
+                    re[r][e] -= fr * sr[e] - fi * si[e];
+                    im[r][e] -= fr * si[e] + fi * sr[e];
+                }
+            }
+        }
+        // W[m][i] is at (re, im)[m][K + i].
+        let mut out = [c64::new(0.0, 0.0); K];
+        for i in 0..K {
+            let mut num = c64::new(0.0, 0.0);
+            for m in 0..K {
+                num += l[set[i]][set[m]] * c64::new(re[m][K + i], im[m][K + i]);
+            }
+            out[i] = num / c64::new(re[i][K + i], im[i][K + i]);
+        }
+        out
+    }
+
+    /// The loops of a set from one inverse equal their Schur complements by faer's LU (and,
+    /// to the bit, the elimination on [A | I]), on random L (with zero leading pivots, so that
+    /// rows must be exchanged) and on L with small loops (|L| ~ 1e-6, where 1/Wᵢᵢ − 1 would
+    /// lose six digits).
     #[test]
     fn the_loops_of_a_set_from_one_inverse_equal_their_schur_complements() {
         // The configurations' sets (aero, RCS, all), and others: a scattered set, one loop.
@@ -1506,6 +1587,26 @@ mod tests {
                 }
             }
             assert_eq!(all_loops_closed_round(&l), closed_set_round(&l, sets[2]));
+            // In place, the same operations on every entry as Gauss–Jordan on [A | I].
+            let bits = |z: &[c64]| {
+                z.iter()
+                    .map(|z| (z.re.to_bits(), z.im.to_bits()))
+                    .collect::<Vec<_>>()
+            };
+            let augmented = |set: &[usize]| match set.len() {
+                1 => bits(&augmented_round::<1, 4>(&l, set)),
+                3 => bits(&augmented_round::<3, 8>(&l, set)),
+                4 => bits(&augmented_round::<4, 8>(&l, set)),
+                7 => bits(&augmented_round::<7, 16>(&l, set)),
+                k => unreachable!("{k}"),
+            };
+            for set in sets {
+                assert_eq!(
+                    bits(&closed_set_round(&l, set)[..set.len()]),
+                    augmented(set),
+                    "seed {seed}, set {set:?}"
+                );
+            }
         }
         // Random I + L are mildly ill-conditioned at worst; rounding stays far inside.
         assert!(worst > 0.0 && worst < 1e-10, "{worst:e}");

@@ -2057,7 +2057,11 @@ mod tests {
         let objective = |p: &Point| p.angle_from_negative_axis().abs();
         let at = |x: f64| {
             let w = x.exp();
-            objective(&Point { x, w, l: model.at(w) })
+            objective(&Point {
+                x,
+                w,
+                l: model.at(w),
+            })
         };
         let (xa, xb) = (1.5f64.ln(), 3.0f64.ln());
         let n = 2_000_000;
@@ -2070,7 +2074,10 @@ mod tests {
         let lowest = model.lowest(xa, xb, &objective);
         assert!(dense < 1e-4, "the locus crosses the axis: {dense}");
         assert!(sampled > 1e-2, "between samples: {sampled}");
-        assert!(lowest >= 0.0 && lowest <= dense + 1e-6, "lowest {lowest}, dense {dense}");
+        assert!(
+            lowest >= 0.0 && lowest <= dense + 1e-6,
+            "lowest {lowest}, dense {dense}"
+        );
     }
 
     #[test]
