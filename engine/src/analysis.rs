@@ -751,13 +751,13 @@ pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
 /// Lᵢ = (L·W)ᵢᵢ / Wᵢᵢ without the cancellation of 1/Wᵢᵢ − 1 where Lᵢ is small. The results
 /// agree with [`schur_loop`] to rounding (see the tests).
 ///
-/// W comes from Gauss–Jordan elimination with partial pivoting (by |Re| + |Im|, as in
-/// `schur_loop_k`) on [I + L_SS | I], each row held as real and imaginary parts padded to a
-/// multiple of four: every row operation is then the same four-wide vector operations on
-/// whole rows. For the seven blended loops that costs about a fifth of the instructions of a
-/// scalar LU and its seven solves; for the aero and RCS configurations' seven loops, 2.1 k
-/// instructions per frequency against their Schur complements' 2.7 k, with fewer pivot
-/// branches to mispredict.
+/// W comes from Gauss–Jordan inversion in place with partial pivoting (by |Re| + |Im|, as in
+/// `schur_loop_k`), each row held as real and imaginary parts padded to a multiple of four:
+/// every row operation is then the same four-wide vector operations on whole rows. The three
+/// configurations' sets take about 5.0 k instructions per frequency (6.8 k on [I + L_SS | I],
+/// whose rows are twice as wide; a scalar LU and its solves took about five times as many
+/// for the seven blended loops), with fewer pivot branches to mispredict than their Schur
+/// complements.
 ///
 /// # Panics
 /// If `set` is empty or longer than 7.

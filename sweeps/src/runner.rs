@@ -1111,7 +1111,6 @@ pub fn run(
                 }
             }
         }
-        drop(hand_over);
         drop(tx);
         let joined = writer.join().expect("writer thread does not panic");
         joined.map(|w| (w, analysis_total, backend_error))
