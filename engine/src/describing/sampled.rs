@@ -162,7 +162,8 @@ struct Accumulator {
 }
 
 impl Accumulator {
-    fn add(&mut self, t_sample: f64, pulses: &[Pulse]) {
+    /// Adds the pulses of the sample at `t_sample`, `(s, c)` = (sin, cos) of ω·t_sample.
+    fn add(&mut self, t_sample: f64, (s, c): (f64, f64), pulses: &[Pulse]) {
         for p in pulses {
             let t0 = (t_sample + p.start_s).max(self.window.0);
             let t1 = (t_sample + p.start_s + p.duration_s).min(self.window.1);
@@ -174,14 +175,22 @@ impl Accumulator {
             // sinc form avoids cancellation for short pulses.
             let d = t1 - t0;
             let half = 0.5 * self.omega * d;
+            // φ = ω·t_mid. A pulse from the sample instant itself (every pulse of a PWM,
+            // unless the window cuts it) has φ = ω·t_sample + ωd/2: the sample's phase turned
+            // by `half`, one `sin_cos` for both the turn and the sinc.
+            let (sin_half, (sin_mid, cos_mid)) = if t0 == t_sample {
+                let (sh, ch) = half.sin_cos();
+                (sh, (s * ch + c * sh, c * ch - s * sh))
+            } else {
+                (half.sin(), (self.omega * 0.5 * (t0 + t1)).sin_cos())
+            };
             let sinc = if half.abs() < 1e-4 {
                 1.0 - half * half / 6.0
             } else {
-                half.sin() / half
+                sin_half / half
             };
-            let (s, c) = (self.omega * 0.5 * (t0 + t1)).sin_cos();
             // j·e^{−jφ} = sin φ + j cos φ
-            self.phasor += c64::new(s, c) * (p.level * d * sinc);
+            self.phasor += c64::new(sin_mid, cos_mid) * (p.level * d * sinc);
             self.area += p.level * d;
         }
     }
@@ -379,9 +388,10 @@ fn simulate_steady_state<E: SampledElement + ?Sized>(
             continue;
         }
         pulses.clear();
-        element.step(options.bias + a * (omega * t).sin(), pulses);
-        current.add(t, pulses);
-        next.add(t, pulses);
+        let phase = (omega * t).sin_cos();
+        element.step(options.bias + a * phase.0, pulses);
+        current.add(t, phase, pulses);
+        next.add(t, phase, pulses);
         k += 1;
     }
 }
@@ -414,8 +424,9 @@ fn simulate_window<E: SampledElement + ?Sized>(
             break;
         }
         pulses.clear();
-        element.step(bias + a * (omega * t).sin(), pulses);
-        acc.add(t, pulses);
+        let phase = (omega * t).sin_cos();
+        element.step(bias + a * phase.0, pulses);
+        acc.add(t, phase, pulses);
         k += 1;
     }
     (acc.phasor, acc.area)
