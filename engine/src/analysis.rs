@@ -738,6 +738,27 @@ fn pivot_row<const R: usize>(rows: &[[c64; 7]; R], col: usize) -> usize {
     piv
 }
 
+/// [`pivot_row`] of rows held as split real and imaginary parts (`W` lanes each).
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // a negation that takes NaN
+#[inline(always)]
+fn split_pivot_row<const K: usize, const W: usize>(
+    re: &[[f64; W]; K],
+    im: &[[f64; W]; K],
+    col: usize,
+) -> usize {
+    let mut piv = col;
+    let mut best = re[col][col].abs() + im[col][col].abs();
+    for r in col + 1..K {
+        let v = re[r][col].abs() + im[r][col].abs();
+        // `!(v <= best)` also moves a NaN to the pivot, so it propagates to the result.
+        if !(v <= best) {
+            piv = r;
+            best = v;
+        }
+    }
+    piv
+}
+
 /// The loop-at-a-time responses of all seven loops with the six others closed (the
 /// `blended` configuration): [`closed_set_round`] of every loop.
 pub fn all_loops_closed_round(l: &LoopMatrix) -> [c64; 7] {
@@ -827,18 +848,7 @@ fn closed_set_round_impl<const K: usize, const W: usize>(
     }
     let mut pivots = [0usize; K];
     for col in 0..K {
-        // Pivot: the largest |Re| + |Im| from row `col` down; `!(v <= best)` also moves a NaN
-        // to the pivot, so that it propagates to the result.
-        let mut piv = col;
-        let mut best = re[col][col].abs() + im[col][col].abs();
-        for r in col + 1..K {
-            let v = re[r][col].abs() + im[r][col].abs();
-            #[allow(clippy::neg_cmp_op_on_partial_ord)]
-            if !(v <= best) {
-                piv = r;
-                best = v;
-            }
-        }
+        let piv = split_pivot_row(&re, &im, col);
         pivots[col] = piv;
         re.swap(col, piv);
         im.swap(col, piv);
@@ -1496,18 +1506,7 @@ mod tests {
             re[r][K + r] = 1.0;
         }
         for col in 0..K {
-            // Pivot: the largest |Re| + |Im| from row `col` down; `!(v <= best)` also moves a NaN
-            // to the pivot, so that it propagates to the result.
-            let mut piv = col;
-            let mut best = re[col][col].abs() + im[col][col].abs();
-            for r in col + 1..K {
-                let v = re[r][col].abs() + im[r][col].abs();
-                #[allow(clippy::neg_cmp_op_on_partial_ord)]
-                if !(v <= best) {
-                    piv = r;
-                    best = v;
-                }
-            }
+            let piv = split_pivot_row(&re, &im, col);
             re.swap(col, piv);
             im.swap(col, piv);
             let inv = c64::new(re[col][col], im[col][col]).inv();
