@@ -853,23 +853,30 @@ fn closed_set_round_impl<const K: usize, const W: usize>(
         re.swap(col, piv);
         im.swap(col, piv);
         let inv = c64::new(re[col][col], im[col][col]).inv();
-        re[col][col] = 1.0;
-        im[col][col] = 0.0;
+        // The pivot column's lane is set (to 1 here, to 0 in the other rows) as the row is
+        // read, by a select, not by a store to that lane: a vector load right after a narrow
+        // store into it cannot take the stored value forwarded and waits for the cache (a
+        // quarter of this function's time went there).
+        // `keep` masks every lane but the pivot column's (bitwise, so it vectorises).
+        let keep: [u64; W] = std::array::from_fn(|e| if e == col { 0 } else { u64::MAX });
+        let one = 1.0f64.to_bits();
         let (pr, pi) = (re[col], im[col]);
         let (mut sr, mut si) = ([0.0; W], [0.0; W]);
         for e in 0..W {
-            sr[e] = inv.re * pr[e] - inv.im * pi[e];
-            si[e] = inv.re * pi[e] + inv.im * pr[e];
+            let xr = f64::from_bits((pr[e].to_bits() & keep[e]) | (one & !keep[e]));
+            let xi = f64::from_bits(pi[e].to_bits() & keep[e]);
+            sr[e] = inv.re * xr - inv.im * xi;
+            si[e] = inv.re * xi + inv.im * xr;
         }
         re[col] = sr;
         im[col] = si;
         for r in (0..K).filter(|&r| r != col) {
             let (fr, fi) = (re[r][col], im[r][col]);
-            re[r][col] = 0.0;
-            im[r][col] = 0.0;
             for e in 0..W {
-                re[r][e] -= fr * sr[e] - fi * si[e];
-                im[r][e] -= fr * si[e] + fi * sr[e];
+                let xr = f64::from_bits(re[r][e].to_bits() & keep[e]);
+                let xi = f64::from_bits(im[r][e].to_bits() & keep[e]);
+                re[r][e] = xr - (fr * sr[e] - fi * si[e]);
+                im[r][e] = xi - (fr * si[e] + fi * sr[e]);
             }
         }
     }
