@@ -4,6 +4,7 @@
 
 mod common;
 
+use arrow_schema::DataType;
 use common::{disperse, path_str, repo, run_oracle, scratch};
 use disperse_reports::results::{schema, TABLES};
 use serde_json::{json, Value};
@@ -87,6 +88,22 @@ fn pyarrow_and_duckdb_read_what_disperse_reports() {
             .collect();
         let got: Vec<String> = serde_json::from_value(t["columns"].clone()).unwrap();
         assert_eq!(got, expected, "{table} columns");
+        // The types pyarrow reads from the Parquet schema alone (no Arrow schema is stored):
+        // the name columns, built as dictionaries, are plain strings to readers.
+        let expected_types: Vec<&str> = schema(table, &params)
+            .fields()
+            .iter()
+            .map(|f| match f.data_type() {
+                DataType::Utf8 => "string",
+                DataType::Float64 => "double",
+                DataType::UInt64 => "uint64",
+                DataType::UInt32 => "uint32",
+                DataType::Boolean => "bool",
+                other => panic!("{table}.{}: no pyarrow name for {other}", f.name()),
+            })
+            .collect();
+        let got_types: Vec<String> = serde_json::from_value(t["types"].clone()).unwrap();
+        assert_eq!(got_types, expected_types, "{table} column types");
         let listed: u64 = manifest["parts"]
             .as_array()
             .unwrap()
@@ -98,12 +115,14 @@ fn pyarrow_and_duckdb_read_what_disperse_reports() {
         assert_eq!(t["rows"].as_u64().unwrap(), listed, "{table} rows");
         assert_eq!(t["distinct_cases"], 6, "{table}: every case present");
         // Every column chunk is zstd with min/max statistics (what readers prune row groups
-        // by); only the string columns are dictionary-encoded (`results::writer_properties`).
+        // by); only the string columns are dictionary-encoded, and the floating-point ones
+        // byte-stream split (`results::writer_properties`).
         for c in t["chunks"].as_array().unwrap() {
             let what = format!("{table}.{}", c["column"]);
             assert_eq!(c["compression"], "ZSTD", "{what}");
             assert_eq!(c["min_max"], true, "{what}: no statistics");
             assert_eq!(c["dictionary"], c["type"] == "BYTE_ARRAY", "{what}: {c}");
+            assert_eq!(c["byte_stream_split"], c["type"] == "DOUBLE", "{what}: {c}");
         }
     }
     assert_eq!(seen["tables"]["margins"]["rows"], 6 * 14);

@@ -18,16 +18,19 @@ use std::io::{self, Read};
 use std::path::Path;
 use std::sync::Arc;
 
+use arrow_array::types::UInt8Type;
 use arrow_array::{
-    ArrayRef, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
+    ArrayRef, BooleanArray, DictionaryArray, Float64Array, RecordBatch, StringArray, UInt32Array,
+    UInt64Array, UInt8Array,
 };
 use arrow_schema::{DataType, Field, Schema, SchemaRef};
 use disperse_engine::analysis::CaseAnalysis;
 use disperse_engine::control::CONFIGS;
 use disperse_engine::margins::CrossoverKind;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::arrow_writer::ArrowWriterOptions;
 use parquet::arrow::ArrowWriter;
-use parquet::basic::{Compression, ZstdLevel};
+use parquet::basic::{Compression, Encoding, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
@@ -75,6 +78,73 @@ fn f64_col(v: Vec<Option<f64>>) -> ArrayRef {
 
 fn str_col(v: Vec<Option<&str>>) -> ArrayRef {
     Arc::new(StringArray::from(v))
+}
+
+/// A column of names from a short fixed list (`domain`, `config`, `loop`, `kind`, `status`),
+/// built as an Arrow dictionary in order of first appearance: the Parquet writer then hashes
+/// each distinct name once per part instead of every row's (a quarter of the encoding's
+/// instructions went to interning the rows' strings).
+#[derive(Default)]
+struct Names {
+    names: Vec<&'static str>,
+    keys: Vec<u8>,
+}
+
+impl Names {
+    fn with_capacity(rows: usize) -> Names {
+        Names {
+            names: Vec::new(),
+            keys: Vec::with_capacity(rows),
+        }
+    }
+
+    fn push(&mut self, name: &'static str) {
+        let k = match self.names.iter().position(|n| *n == name) {
+            Some(k) => k,
+            None => {
+                self.names.push(name);
+                self.names.len() - 1
+            }
+        };
+        self.keys.push(u8::try_from(k).expect("under 256 names"));
+    }
+
+    fn repeated(name: &'static str, n: usize) -> Names {
+        Names {
+            names: vec![name],
+            keys: vec![0; n],
+        }
+    }
+
+    fn column(self) -> ArrayRef {
+        let values: ArrayRef = Arc::new(StringArray::from(self.names));
+        Arc::new(
+            DictionaryArray::<UInt8Type>::try_new(UInt8Array::from(self.keys), values)
+                .expect("every key indexes a name"),
+        )
+    }
+}
+
+/// The columns [`record_batches`] holds as [`Names`]: in the files (whose Arrow schema is
+/// not stored) and to every reader they are the plain strings of [`schema`].
+const NAME_COLUMNS: [&str; 5] = ["domain", "config", "loop", "kind", "status"];
+
+/// [`schema`] as [`record_batches`] builds it, with the [`NAME_COLUMNS`] as dictionaries.
+fn batch_schema(table: &str, params: &[String]) -> SchemaRef {
+    let fields: Vec<Field> = schema(table, params)
+        .fields()
+        .iter()
+        .map(|f| {
+            if NAME_COLUMNS.contains(&f.name().as_str()) {
+                let dict =
+                    DataType::Dictionary(Box::new(DataType::UInt8), Box::new(DataType::Utf8));
+                f.as_ref().clone().with_data_type(dict)
+            } else {
+                f.as_ref().clone()
+            }
+        })
+        .collect();
+    Arc::new(Schema::new(fields))
 }
 
 fn field(name: &str, dt: DataType, nullable: bool) -> Field {
@@ -164,16 +234,17 @@ pub fn schema(table: &str, params: &[String]) -> SchemaRef {
     Arc::new(Schema::new(f))
 }
 
-/// Rows of the five tables for a batch of cases analysed in `domain` (`"s"` or `"z"`).
+/// Rows of the five tables for a batch of cases analysed in `domain` (`"s"` or `"z"`). The
+/// name columns are dictionaries (see [`Names`]); [`encode_parquet`] writes them as strings.
 pub fn record_batches(
     params: &[String],
-    domain: &str,
+    domain: &'static str,
     records: &[CaseRecord],
 ) -> Vec<(String, RecordBatch)> {
     let mut out = Vec::with_capacity(TABLES.len());
-    let domain_col = |n: usize| -> ArrayRef { Arc::new(StringArray::from(vec![domain; n])) };
+    let domain_col = |n: usize| Names::repeated(domain, n).column();
     let batch = |table: &str, cols: Vec<ArrayRef>| {
-        RecordBatch::try_new(schema(table, params), cols).expect("columns match the schema")
+        RecordBatch::try_new(batch_schema(table, params), cols).expect("columns match the schema")
     };
 
     // cases
@@ -192,12 +263,11 @@ pub fn record_batches(
         fn ok(r: &CaseRecord) -> Option<&CaseAnalysis> {
             r.outcome.as_ref().ok()
         }
-        cols.push(str_col(
-            records
-                .iter()
-                .map(|r| Some(if r.outcome.is_ok() { "ok" } else { "failed" }))
-                .collect(),
-        ));
+        let mut status = Names::default();
+        for r in records {
+            status.push(if r.outcome.is_ok() { "ok" } else { "failed" });
+        }
+        cols.push(status.column());
         cols.push(str_col(
             records
                 .iter()
@@ -262,15 +332,20 @@ pub fn record_batches(
 
     // margins
     {
-        let (mut id, mut cfg, mut lp) = (Vec::new(), Vec::new(), Vec::new());
-        let mut num: [Vec<Option<f64>>; 9] = Default::default();
-        let (mut ng, mut np) = (Vec::new(), Vec::new());
+        let rows: usize = analysed().map(|(_, a)| a.loops.len()).sum();
+        let (mut id, mut cfg, mut lp) = (
+            Vec::with_capacity(rows),
+            Names::with_capacity(rows),
+            Names::with_capacity(rows),
+        );
+        let mut num: [Vec<Option<f64>>; 9] = std::array::from_fn(|_| Vec::with_capacity(rows));
+        let (mut ng, mut np) = (Vec::with_capacity(rows), Vec::with_capacity(rows));
         for (case_id, a) in analysed() {
             for l in &a.loops {
                 let m = &l.margins;
                 id.push(case_id);
-                cfg.push(Some(l.config.name()));
-                lp.push(Some(l.lp.name()));
+                cfg.push(l.config.name());
+                lp.push(l.lp.name());
                 // No phase crossover with |L| ≤ 1: the upper gain margin is infinite.
                 let gm_high = Some(m.gm_high_db.unwrap_or(f64::INFINITY));
                 let vals = [
@@ -296,8 +371,8 @@ pub fn record_batches(
         let mut cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(id)),
             domain_col(n),
-            str_col(cfg),
-            str_col(lp),
+            cfg.column(),
+            lp.column(),
         ];
         cols.extend(num.into_iter().map(f64_col));
         cols.push(Arc::new(UInt32Array::from(ng)));
@@ -307,23 +382,36 @@ pub fn record_batches(
 
     // crossovers
     {
-        let (mut id, mut cfg, mut lp, mut kind) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut w, mut pm, mut gm) = (Vec::new(), Vec::new(), Vec::new());
+        let rows: usize = analysed()
+            .flat_map(|(_, a)| &a.loops)
+            .map(|l| l.margins.crossovers.len())
+            .sum();
+        let (mut id, mut cfg, mut lp, mut kind) = (
+            Vec::with_capacity(rows),
+            Names::with_capacity(rows),
+            Names::with_capacity(rows),
+            Names::with_capacity(rows),
+        );
+        let (mut w, mut pm, mut gm) = (
+            Vec::with_capacity(rows),
+            Vec::with_capacity(rows),
+            Vec::with_capacity(rows),
+        );
         for (case_id, a) in analysed() {
             for l in &a.loops {
                 for c in &l.margins.crossovers {
                     id.push(case_id);
-                    cfg.push(Some(l.config.name()));
-                    lp.push(Some(l.lp.name()));
+                    cfg.push(l.config.name());
+                    lp.push(l.lp.name());
                     w.push(c.freq_rad_s);
                     match c.kind {
                         CrossoverKind::Gain => {
-                            kind.push(Some("gain"));
+                            kind.push("gain");
                             pm.push(Some(c.margin));
                             gm.push(None);
                         }
                         CrossoverKind::Phase => {
-                            kind.push(Some("phase"));
+                            kind.push("phase");
                             pm.push(None);
                             gm.push(Some(c.margin));
                         }
@@ -335,9 +423,9 @@ pub fn record_batches(
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(id)),
             domain_col(n),
-            str_col(cfg),
-            str_col(lp),
-            str_col(kind),
+            cfg.column(),
+            lp.column(),
+            kind.column(),
             Arc::new(Float64Array::from(w)),
             f64_col(pm),
             f64_col(gm),
@@ -347,9 +435,15 @@ pub fn record_batches(
 
     // limit_cycles
     {
-        let (mut id, mut cfg, mut lp, mut pred) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut num: [Vec<Option<f64>>; 5] = Default::default();
-        let (mut stable, mut count) = (Vec::new(), Vec::new());
+        let rows: usize = analysed().map(|(_, a)| a.limit_cycles.len()).sum();
+        let (mut id, mut cfg, mut lp, mut pred) = (
+            Vec::with_capacity(rows),
+            Names::with_capacity(rows),
+            Names::with_capacity(rows),
+            Vec::with_capacity(rows),
+        );
+        let mut num: [Vec<Option<f64>>; 5] = std::array::from_fn(|_| Vec::with_capacity(rows));
+        let (mut stable, mut count) = (Vec::with_capacity(rows), Vec::with_capacity(rows));
         for (case_id, a) in analysed() {
             for r in &a.limit_cycles {
                 // The cycle reported is the sustained one (stable by Loeb's criterion) if any,
@@ -361,8 +455,8 @@ pub fn record_batches(
                     .find(|c| c.stable_cycle)
                     .or(r.result.cycles.first());
                 id.push(case_id);
-                cfg.push(Some(r.config.name()));
-                lp.push(Some(r.lp.name()));
+                cfg.push(r.config.name());
+                lp.push(r.lp.name());
                 pred.push(r.result.predicted);
                 let vals = [
                     c.map(|c| c.amplitude),
@@ -383,8 +477,8 @@ pub fn record_batches(
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(id)),
             domain_col(n),
-            str_col(cfg),
-            str_col(lp),
+            cfg.column(),
+            lp.column(),
             Arc::new(BooleanArray::from(pred)),
             f64_col(amp),
             f64_col(amp_j),
@@ -399,10 +493,20 @@ pub fn record_batches(
 
     // eigenvalues: the upper half plane only (complex eigenvalues come in conjugate pairs).
     {
-        let (mut id, mut cfg) = (Vec::new(), Vec::new());
-        let (mut re, mut im, mut wn, mut zeta, mut neutral) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut zre, mut zim) = (Vec::new(), Vec::new());
+        // At most: the lower half plane is left out.
+        let rows: usize = analysed()
+            .flat_map(|(_, a)| &a.eigen)
+            .map(|e| e.eigenvalues.len() + e.neutral_eigenvalues.len())
+            .sum();
+        let (mut id, mut cfg) = (Vec::with_capacity(rows), Names::with_capacity(rows));
+        let (mut re, mut im, mut wn, mut zeta, mut neutral) = (
+            Vec::with_capacity(rows),
+            Vec::with_capacity(rows),
+            Vec::with_capacity(rows),
+            Vec::with_capacity(rows),
+            Vec::with_capacity(rows),
+        );
+        let (mut zre, mut zim) = (Vec::with_capacity(rows), Vec::with_capacity(rows));
         for (case_id, a) in analysed() {
             for e in &a.eigen {
                 let core = e.eigenvalues.iter().map(|z| (z, false));
@@ -425,7 +529,7 @@ pub fn record_batches(
                         }
                     };
                     id.push(case_id);
-                    cfg.push(Some(e.config.name()));
+                    cfg.push(e.config.name());
                     re.push(s.re);
                     im.push(s.im);
                     wn.push(w);
@@ -440,7 +544,7 @@ pub fn record_batches(
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(id)),
             domain_col(n),
-            str_col(cfg),
+            cfg.column(),
             Arc::new(Float64Array::from(re)),
             Arc::new(Float64Array::from(im)),
             Arc::new(Float64Array::from(wn)),
@@ -454,21 +558,33 @@ pub fn record_batches(
     out
 }
 
-/// zstd at level 1: on these tables its parts are within 1 % of level 3's size, for less CPU.
+/// zstd at its fast level −4 with the floating-point columns byte-stream split (each value's
+/// eight bytes spread over eight streams, so the exponent bytes, which repeat, compress
+/// together). Against plain values at level 1, measured on the built-in dispersions (256
+/// cases): flex-model parts 6 % smaller (9.7 against 10.3 kB a case), rigid ones 1 % smaller,
+/// for 21 % fewer instructions encoding them (145 k against 183 k a rigid case); levels −1 to
+/// −3 gave larger parts for more work, level 1 with the split 8 % smaller ones for 2 % more.
 /// Dictionary encoding only for the string columns (`config`, `loop`, …), whose few distinct
 /// values it suits; a dictionary of floats that never repeat is built only to be abandoned,
 /// and the attempt left the parts 18 % larger.
 fn writer_properties(schema: &Schema) -> WriterProperties {
     let mut props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(
-            ZstdLevel::try_new(1).expect("valid level"),
+            ZstdLevel::try_new(-4).expect("valid level"),
         ))
         .set_dictionary_enabled(false)
         .set_statistics_enabled(EnabledStatistics::Page)
         .set_created_by(format!("disperse {}", env!("CARGO_PKG_VERSION")));
     for f in schema.fields() {
-        if f.data_type() == &DataType::Utf8 {
-            props = props.set_column_dictionary_enabled(ColumnPath::from(f.name().as_str()), true);
+        let column = ColumnPath::from(f.name().as_str());
+        match f.data_type() {
+            DataType::Utf8 | DataType::Dictionary(..) => {
+                props = props.set_column_dictionary_enabled(column, true);
+            }
+            DataType::Float64 => {
+                props = props.set_column_encoding(column, Encoding::BYTE_STREAM_SPLIT);
+            }
+            _ => {}
         }
     }
     props.build()
@@ -476,6 +592,11 @@ fn writer_properties(schema: &Schema) -> WriterProperties {
 
 /// `batch` as a Parquet file in memory (zstd, page statistics), `metadata` as the file's
 /// key–value pairs.
+///
+/// The Arrow schema is not stored beside the Parquet one: every column type here reads back
+/// from the Parquet schema alone as it is in [`schema`], and the dictionary-built name columns
+/// read back as the plain strings they are (pyarrow would otherwise hand them out as
+/// dictionaries, and the dataset's layout check would see another type).
 pub fn encode_parquet(batch: &RecordBatch, metadata: &[(String, String)]) -> io::Result<Vec<u8>> {
     let mut props = writer_properties(&batch.schema()).into_builder();
     if !metadata.is_empty() {
@@ -486,7 +607,12 @@ pub fn encode_parquet(batch: &RecordBatch, metadata: &[(String, String)]) -> io:
                 .collect(),
         ));
     }
-    let mut w = ArrowWriter::try_new(Vec::new(), batch.schema(), Some(props.build()))
+    let options = ArrowWriterOptions::new()
+        .with_properties(props.build())
+        .with_skip_arrow_metadata(true);
+    // Room for the whole file (the arrays in memory bound it), so the buffer never regrows.
+    let sink = Vec::with_capacity(batch.get_array_memory_size());
+    let mut w = ArrowWriter::try_new_with_options(sink, batch.schema(), options)
         .map_err(io::Error::other)?;
     w.write(batch).map_err(io::Error::other)?;
     let mut bytes = w.into_inner().map_err(io::Error::other)?;

@@ -24,7 +24,8 @@ def num(x):
 
 def column_chunks(files):
     """How each column chunk of the parts is stored: compression, whether it carries min/max
-    statistics (where the column has a non-null value), and whether it is dictionary-encoded."""
+    statistics (where the column has a non-null value), and whether it is dictionary-encoded or
+    byte-stream split."""
     chunks = []
     for path in files:
         meta = pq.ParquetFile(path).metadata
@@ -40,6 +41,7 @@ def column_chunks(files):
                     "compression": col.compression,
                     "min_max": bool(nulls_only or (st is not None and st.has_min_max)),
                     "dictionary": any("DICTIONARY" in e for e in col.encodings),
+                    "byte_stream_split": "BYTE_STREAM_SPLIT" in col.encodings,
                 })
     return chunks
 
