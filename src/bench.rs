@@ -102,12 +102,14 @@ fn sweep_of(model: Model, cases: u64, df: bool, domain: TimeDomain) -> Result<Sw
     Ok(Sweep::from_spec(DEFAULT_SPEC_NAME, DEFAULT_SPEC, spec)?)
 }
 
-/// A whole-sweep run into an empty scratch directory.
-fn fresh_run(tag: &str, threads: Option<usize>) -> RunOptions {
-    fresh_run_on(tag, threads, None)
+/// A whole-sweep run of `sweep` into an empty scratch directory, in the batches `disperse
+/// sweep` would use.
+fn fresh_run(sweep: &Sweep, tag: &str, threads: Option<usize>) -> RunOptions {
+    fresh_run_on(sweep, tag, threads, None)
 }
 
 fn fresh_run_on(
+    sweep: &Sweep,
     tag: &str,
     threads: Option<usize>,
     gpu: Option<std::sync::Arc<disperse_kernels::GpuBackend>>,
@@ -118,7 +120,7 @@ fn fresh_run_on(
         out,
         shard: Shard::ALL,
         resume: false,
-        batch_size: 256,
+        batch_size: sweep.default_batch_size(),
         threads,
         gpu,
         storage: disperse_reports::storage::disk(),
@@ -157,7 +159,7 @@ fn measure(
     let single_s = t0.elapsed().as_secs_f64() / reps as f64;
 
     let tag = format!("{}-{}", model.name(), domain.name());
-    let opts = fresh_run_on(&tag, args.threads, gpu.cloned());
+    let opts = fresh_run_on(&sweep, &tag, args.threads, gpu.cloned());
     if let Some(g) = gpu {
         g.take_timings();
     }
@@ -218,7 +220,7 @@ fn measure(
 
 fn rss_child(args: &BenchArgs) -> Result<()> {
     let sweep = sweep_of(Model::Rigid, args.cases, false, TimeDomain::S)?;
-    let opts = fresh_run(&format!("rss-{}", args.cases), args.threads);
+    let opts = fresh_run(&sweep, &format!("rss-{}", args.cases), args.threads);
     let t0 = Instant::now();
     run(&sweep, &opts, &AtomicBool::new(false), &Silent)?;
     let wall = t0.elapsed().as_secs_f64();

@@ -29,9 +29,10 @@ pub struct SweepArgs {
     /// Compute only shard i of N (cases k with k mod N = i), e.g. 0/4.
     #[arg(long, default_value = "0/1")]
     pub shard: Shard,
-    /// Cases per batch (one Parquet part per table per batch) of a new run.
-    #[arg(long, default_value_t = 256)]
-    pub batch_size: u64,
+    /// Cases per batch (one Parquet part per table per batch) of a new run [default: 1024 for
+    /// the rigid model, 256 for the flex model]
+    #[arg(long)]
+    pub batch_size: Option<u64>,
     /// Worker threads (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -185,7 +186,7 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
         ),
         None => (DEFAULT_SPEC_NAME.to_owned(), DEFAULT_SPEC.to_owned()),
     };
-    if args.batch_size == 0 {
+    if args.batch_size == Some(0) {
         anyhow::bail!("--batch-size must be at least 1");
     }
     let sweep = Sweep::load(&file, &text).map_err(|e| match e {
@@ -215,7 +216,7 @@ pub fn sweep(args: &SweepArgs) -> Result<()> {
         out: args.out.clone(),
         shard: args.shard,
         resume: args.resume,
-        batch_size: args.batch_size,
+        batch_size: args.batch_size.unwrap_or(sweep.default_batch_size()),
         threads: args.threads,
         gpu,
         storage: storage_for_tests()?,

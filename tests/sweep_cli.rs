@@ -213,6 +213,53 @@ fn shards_run_as_separate_processes_equal_one_run_row_for_row() {
     );
 }
 
+/// A rigid sweep's default batch (1,024 cases) is analysed and encoded in chunks of 256: a
+/// 600-case run in one batch of three chunks (256, 256, 88) writes the rows of a run in
+/// batches of 100 (one chunk each), row for row, in one part per table.
+#[test]
+fn a_batch_of_several_chunks_equals_small_batches_row_for_row() {
+    let dir = scratch("sweep-chunks");
+    let spec = write_spec(
+        &dir,
+        "spec.toml",
+        &SPEC.replace("cases = 45", "cases = 600"),
+    );
+    let (whole, small) = (dir.join("whole"), dir.join("small"));
+    sweep_ok(&["sweep", &spec, "--out", path_str(&whole), "--json"]);
+    sweep_ok(&[
+        "sweep",
+        &spec,
+        "--out",
+        path_str(&small),
+        "--batch-size",
+        "100",
+        "--threads",
+        "1",
+        "--json",
+    ]);
+    let m = manifest(&whole, "manifest.json");
+    assert_eq!(m["batch_size"], 1024, "the rigid model's default batch");
+    assert_eq!(m["parts"].as_array().unwrap().len(), 1);
+    let part = &m["parts"][0];
+    assert_eq!(
+        (&part["cases"], &part["first_case"], &part["last_case"]),
+        (&600.into(), &0.into(), &599.into())
+    );
+    assert_eq!(
+        manifest(&small, "manifest.json")["parts"]
+            .as_array()
+            .unwrap()
+            .len(),
+        6
+    );
+    let (a, b) = (dataset(&whole), dataset(&small));
+    assert_eq!(case_ids(&a), (0..600).collect::<Vec<u64>>());
+    for table in TABLES {
+        assert_eq!(a[table], b[table], "{table}: rows differ");
+    }
+    assert_eq!(a["margins"].len(), 600 * 14);
+}
+
 /// A sweep of `spec` into `out` in batches of 5 (resuming if asked), output discarded.
 fn spawn_sweep(spec: &str, out: &Path, resume: bool) -> std::process::Child {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_disperse"));

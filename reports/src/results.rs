@@ -591,33 +591,136 @@ fn writer_properties(schema: &Schema) -> WriterProperties {
 }
 
 /// `batch` as a Parquet file in memory (zstd, page statistics), `metadata` as the file's
-/// key–value pairs.
+/// key–value pairs (see [`PartEncoder`]).
+pub fn encode_parquet(batch: &RecordBatch, metadata: &[(String, String)]) -> io::Result<Vec<u8>> {
+    // Room for the whole file (the arrays in memory bound it), so the buffer never regrows.
+    let mut part = PartEncoder::new(batch.schema(), metadata, batch.get_array_memory_size())?;
+    part.write(batch)?;
+    part.finish()
+}
+
+/// One Parquet file encoded in memory as its rows arrive, one or more record batches (zstd,
+/// page statistics, one row group).
 ///
 /// The Arrow schema is not stored beside the Parquet one: every column type here reads back
 /// from the Parquet schema alone as it is in [`schema`], and the dictionary-built name columns
 /// read back as the plain strings they are (pyarrow would otherwise hand them out as
 /// dictionaries, and the dataset's layout check would see another type).
-pub fn encode_parquet(batch: &RecordBatch, metadata: &[(String, String)]) -> io::Result<Vec<u8>> {
-    let mut props = writer_properties(&batch.schema()).into_builder();
-    if !metadata.is_empty() {
-        props = props.set_key_value_metadata(Some(
-            metadata
-                .iter()
-                .map(|(k, v)| KeyValue::new(k.clone(), v.clone()))
-                .collect(),
-        ));
-    }
-    let options = ArrowWriterOptions::new()
-        .with_properties(props.build())
-        .with_skip_arrow_metadata(true);
-    // Room for the whole file (the arrays in memory bound it), so the buffer never regrows.
-    let sink = Vec::with_capacity(batch.get_array_memory_size());
-    let mut w = ArrowWriter::try_new_with_options(sink, batch.schema(), options)
+pub struct PartEncoder {
+    writer: ArrowWriter<Vec<u8>>,
+    schema: SchemaRef,
+    /// Per column: a floating-point column that has held no NaN so far.
+    nan_free: Vec<bool>,
+    rows: usize,
+}
+
+impl PartEncoder {
+    /// `capacity`: bytes to reserve for the file.
+    pub fn new(
+        schema: SchemaRef,
+        metadata: &[(String, String)],
+        capacity: usize,
+    ) -> io::Result<PartEncoder> {
+        let mut props = writer_properties(&schema).into_builder();
+        if !metadata.is_empty() {
+            props = props.set_key_value_metadata(Some(
+                metadata
+                    .iter()
+                    .map(|(k, v)| KeyValue::new(k.clone(), v.clone()))
+                    .collect(),
+            ));
+        }
+        let options = ArrowWriterOptions::new()
+            .with_properties(props.build())
+            .with_skip_arrow_metadata(true);
+        let writer = ArrowWriter::try_new_with_options(
+            Vec::with_capacity(capacity),
+            schema.clone(),
+            options,
+        )
         .map_err(io::Error::other)?;
-    w.write(batch).map_err(io::Error::other)?;
-    let mut bytes = w.into_inner().map_err(io::Error::other)?;
-    declare_float_columns_type_ordered(&mut bytes, batch);
-    Ok(bytes)
+        let nan_free = schema
+            .fields()
+            .iter()
+            .map(|f| f.data_type() == &DataType::Float64)
+            .collect();
+        Ok(PartEncoder {
+            writer,
+            schema,
+            nan_free,
+            rows: 0,
+        })
+    }
+
+    /// Appends the rows of `batch` (of the encoder's schema).
+    pub fn write(&mut self, batch: &RecordBatch) -> io::Result<()> {
+        for (free, col) in self.nan_free.iter_mut().zip(batch.columns()) {
+            if *free {
+                *free = col
+                    .as_any()
+                    .downcast_ref::<Float64Array>()
+                    .is_some_and(|a| a.iter().flatten().all(|v| !v.is_nan()));
+            }
+        }
+        self.rows += batch.num_rows();
+        self.writer.write(batch).map_err(io::Error::other)
+    }
+
+    /// Rows written so far.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// The complete file.
+    pub fn finish(self) -> io::Result<Vec<u8>> {
+        let mut bytes = self.writer.into_inner().map_err(io::Error::other)?;
+        declare_float_columns_type_ordered(&mut bytes, &self.schema, &self.nan_free);
+        Ok(bytes)
+    }
+}
+
+/// The five tables' parts of one batch of cases, encoded as the cases arrive (in case order,
+/// in any number of pieces): the runner hands the cases over in chunks and drops each chunk's
+/// analyses once they are encoded, so a batch need not be held whole.
+pub struct BatchParts {
+    params: Vec<String>,
+    domain: &'static str,
+    parts: Vec<(&'static str, PartEncoder)>,
+}
+
+impl BatchParts {
+    pub fn new(params: &[String], domain: &'static str) -> io::Result<BatchParts> {
+        let parts = TABLES
+            .iter()
+            .map(|&t| Ok((t, PartEncoder::new(batch_schema(t, params), &[], 0)?)))
+            .collect::<io::Result<_>>()?;
+        Ok(BatchParts {
+            params: params.to_vec(),
+            domain,
+            parts,
+        })
+    }
+
+    /// Appends the rows of the next cases of the batch.
+    pub fn append(&mut self, records: &[CaseRecord]) -> io::Result<()> {
+        let batches = record_batches(&self.params, self.domain, records);
+        for ((table, part), (name, rb)) in self.parts.iter_mut().zip(batches) {
+            debug_assert_eq!(*table, name);
+            part.write(&rb)?;
+        }
+        Ok(())
+    }
+
+    /// Each table's part: (table, file bytes, rows), in [`TABLES`] order.
+    pub fn finish(self) -> io::Result<Vec<(&'static str, Vec<u8>, usize)>> {
+        self.parts
+            .into_iter()
+            .map(|(table, part)| {
+                let rows = part.rows();
+                Ok((table, part.finish()?, rows))
+            })
+            .collect()
+    }
 }
 
 /// Marks the statistics of the floating-point columns that hold no NaN as
@@ -632,10 +735,9 @@ pub fn encode_parquet(batch: &RecordBatch, metadata: &[(String, String)]) -> io:
 /// (`0x1C 00 00` and `0x2C 00 00`): the patch changes no length and no offset. Where the
 /// footer does not end in the expected column-order list, the file is left as written (the
 /// client test in `tests/sweep_clients.rs` checks that the statistics are visible).
-fn declare_float_columns_type_ordered(bytes: &mut [u8], batch: &RecordBatch) {
+fn declare_float_columns_type_ordered(bytes: &mut [u8], schema: &Schema, nan_free: &[bool]) {
     const TYPE_DEFINED: u8 = 0x1C; // field 1, struct
     const IEEE_754_TOTAL: u8 = 0x2C; // field 2, struct
-    let schema = batch.schema();
     let n = schema.fields().len();
     if schema.fields().iter().any(|f| f.data_type().is_nested()) || bytes.len() < 12 {
         return;
@@ -678,14 +780,7 @@ fn declare_float_columns_type_ordered(bytes: &mut [u8], batch: &RecordBatch) {
     if !shaped {
         return;
     }
-    for (i, col) in batch.columns().iter().enumerate() {
-        let nan_free = match col.data_type() {
-            DataType::Float64 => col
-                .as_any()
-                .downcast_ref::<Float64Array>()
-                .is_some_and(|a| a.iter().flatten().all(|v| !v.is_nan())),
-            _ => false,
-        };
+    for (i, &nan_free) in nan_free.iter().enumerate() {
         let e = elems + 3 * i;
         if nan_free && meta[e] == IEEE_754_TOTAL {
             meta[e] = TYPE_DEFINED;

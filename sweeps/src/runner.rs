@@ -181,6 +181,19 @@ impl Sweep {
         })
     }
 
+    /// Cases per batch of a new run when none is asked for: 1,024 for the rigid model, whose
+    /// cases take a fraction of a millisecond, so that the fixed costs of a batch's five files
+    /// (creating and fsyncing them, some 70 column chunks to set up) weigh on a case a
+    /// quarter as much; 256 for the flex model (a few seconds of a 2-core machine per batch), so
+    /// that a stop or a kill waits for or loses little. Batches are encoded chunk by chunk
+    /// ([`CHUNK_CASES`]), so the memory held does not grow with them.
+    pub fn default_batch_size(&self) -> u64 {
+        match self.spec.analysis.model {
+            Model::Rigid => 1024,
+            Model::Full => 256,
+        }
+    }
+
     /// Column names of the swept parameters (their paths).
     pub fn param_names(&self) -> Vec<String> {
         self.spec
@@ -423,9 +436,70 @@ fn guarded<T>(f: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
     })
 }
 
-/// Batches the CPU path computes at once (see `run`): two, so that the pool always has the
-/// next batch's cases to take up while the current one's last cases finish.
-const CPU_BATCHES_IN_FLIGHT: usize = 2;
+/// Chunks the CPU path computes at once (see `run`): two, so that the pool always has the
+/// next chunk's cases to take up while the current one's last cases finish.
+const CPU_CHUNKS_IN_FLIGHT: usize = 2;
+
+/// Cases the CPU path computes and hands to the writer at a time: a batch (the cases of one
+/// part per table) is cut into chunks of this many, so that the cases held in memory do not
+/// grow with the batch size.
+const CHUNK_CASES: usize = 256;
+
+/// A computed chunk of a batch, on its way to the writer.
+struct Chunk {
+    batch: u64,
+    records: Vec<CaseRecord>,
+    analysis_s: f64,
+    /// The batch's last chunk: with it the batch is complete.
+    last: bool,
+}
+
+/// The chunks of batch `b` (its case ids `ids`), each with whether it is the last.
+fn chunks_of(b: u64, ids: Vec<u64>) -> std::collections::VecDeque<(u64, Vec<u64>, bool)> {
+    let n = ids.len().div_ceil(CHUNK_CASES).max(1);
+    let mut ids = ids.into_iter();
+    (0..n)
+        .map(|i| (b, ids.by_ref().take(CHUNK_CASES).collect(), i + 1 == n))
+        .collect()
+}
+
+/// The batch the writer is encoding, chunk by chunk.
+struct OpenBatch {
+    batch: u64,
+    parts: results::BatchParts,
+    cases: u64,
+    failed: u64,
+    first_case: u64,
+    last_case: u64,
+    analysis_s: f64,
+}
+
+impl OpenBatch {
+    fn new(batch: u64, parts: results::BatchParts) -> OpenBatch {
+        OpenBatch {
+            batch,
+            parts,
+            cases: 0,
+            failed: 0,
+            first_case: 0,
+            last_case: 0,
+            analysis_s: 0.0,
+        }
+    }
+
+    fn append(&mut self, records: &[CaseRecord], analysis_s: f64) -> io::Result<()> {
+        if let (0, Some(r)) = (self.cases, records.first()) {
+            self.first_case = r.case_id;
+        }
+        if let Some(r) = records.last() {
+            self.last_case = r.case_id;
+        }
+        self.cases += records.len() as u64;
+        self.failed += records.iter().filter(|r| r.outcome.is_err()).count() as u64;
+        self.analysis_s += analysis_s;
+        self.parts.append(records)
+    }
+}
 
 /// Sub-batches a GPU batch is cut into, so that the GPU works on one while the pool prepares
 /// the next and finishes the previous.
@@ -947,8 +1021,10 @@ pub fn run(
     let total = sweep.plan.cases();
     let out = opts.out.clone();
 
-    // Writer thread: Parquet parts and the manifest, one batch behind the analysis.
-    let (tx, rx) = sync_channel::<(u64, Vec<CaseRecord>, f64)>(1);
+    // Writer thread: Parquet parts and the manifest, one chunk behind the analysis. Each
+    // chunk's cases are encoded into their batch's parts as it arrives (and dropped); the
+    // batch is written and committed with its last chunk.
+    let (tx, rx) = sync_channel::<Chunk>(1);
     let writer_failed = AtomicBool::new(false);
     let session_wall = started;
     let result = std::thread::scope(|scope| {
@@ -966,23 +1042,41 @@ pub fn run(
             let mut write_cpu_s = 0.0;
             // Part records written since the manifest was.
             let mut unconsolidated = 0u64;
-            for (b, records, analysis_s) in rx {
+            // The batch being encoded; one the analysis left unfinished is not written.
+            let mut open: Option<OpenBatch> = None;
+            for chunk in rx {
                 let t0 = Instant::now();
                 let cpu0 = thread_cpu_s();
+                let b = chunk.batch;
+                if open.as_ref().is_none_or(|o| o.batch != b) {
+                    match results::BatchParts::new(&params, domain) {
+                        Ok(parts) => open = Some(OpenBatch::new(b, parts)),
+                        Err(e) => return Err(fail(e)),
+                    }
+                }
+                let o = open.as_mut().expect("opened above");
+                if let Err(e) = o.append(&chunk.records, chunk.analysis_s) {
+                    return Err(fail(e));
+                }
+                drop(chunk.records);
+                if !chunk.last {
+                    let dt = t0.elapsed().as_secs_f64();
+                    write_s += dt;
+                    m.timings.write_s += dt;
+                    let cpu = thread_cpu_s() - cpu0;
+                    write_cpu_s += cpu;
+                    m.timings.write_cpu_s += cpu;
+                    continue;
+                }
+                let o = open.take().expect("opened above");
+                let (cases, failed, analysis_s) = (o.cases, o.failed, o.analysis_s);
+                let (first_case, last_case) = (o.first_case, o.last_case);
                 let written = (|| -> io::Result<Vec<manifest::PartFile>> {
                     same_directory(&out, identity)?;
                     let mut files = Vec::with_capacity(results::TABLES.len());
-                    for (table, rb) in results::record_batches(&params, domain, &records) {
-                        let rel = manifest::part_path(&table, shard, b);
-                        let bytes = results::encode_parquet(&rb, &[])?;
-                        files.push(write_part(
-                            &*storage,
-                            &out,
-                            &rel,
-                            &bytes,
-                            rb.num_rows(),
-                            &recorded,
-                        )?);
+                    for (table, bytes, rows) in o.parts.finish()? {
+                        let rel = manifest::part_path(table, shard, b);
+                        files.push(write_part(&*storage, &out, &rel, &bytes, rows, &recorded)?);
                     }
                     Ok(files)
                 })();
@@ -990,12 +1084,11 @@ pub fn run(
                     Ok(f) => f,
                     Err(e) => return Err(fail(e)),
                 };
-                let failed = records.iter().filter(|r| r.outcome.is_err()).count() as u64;
                 let part = Part {
                     batch: b,
-                    first_case: records.first().map_or(0, |r| r.case_id),
-                    last_case: records.last().map_or(0, |r| r.case_id),
-                    cases: records.len() as u64,
+                    first_case,
+                    last_case,
+                    cases,
                     failed,
                     files,
                 };
@@ -1008,9 +1101,9 @@ pub fn run(
                 unconsolidated += 1;
                 let at = m.parts.partition_point(|p| p.batch < b);
                 m.parts.insert(at, part);
-                m.cases_done += records.len() as u64;
+                m.cases_done += cases;
                 m.cases_failed += failed;
-                computed += records.len() as u64;
+                computed += cases;
                 m.timings.analysis_s += analysis_s;
                 let dt = t0.elapsed().as_secs_f64();
                 write_s += dt;
@@ -1033,7 +1126,7 @@ pub fn run(
                 let cpu = thread_cpu_s() - cpu0;
                 write_cpu_s += cpu;
                 m.timings.write_cpu_s += cpu;
-                progress.advance(records.len() as u64, failed);
+                progress.advance(cases, failed);
             }
             Ok((m, write_s, write_cpu_s, computed))
         });
@@ -1048,28 +1141,45 @@ pub fn run(
                 .collect()
         };
         let halted = || stop.load(Ordering::SeqCst) || writer_failed.load(Ordering::SeqCst);
-        // Hands a computed batch to the writer; false when the writer has stopped.
-        let mut hand_over = |b: u64, computed: Vec<(CaseRecord, f64)>| {
+        // Hands a computed chunk of batch `b` to the writer (`last`: the batch's last); false
+        // when the writer has stopped.
+        let mut hand_over = |b: u64, computed: Vec<(CaseRecord, f64)>, last: bool| {
             let secs: f64 = computed.iter().map(|c| c.1).sum();
             analysis_total += secs;
             let records = computed.into_iter().map(|c| c.0).collect();
-            tx.send((b, records, secs)).is_ok()
+            tx.send(Chunk {
+                batch: b,
+                records,
+                analysis_s: secs,
+                last,
+            })
+            .is_ok()
         };
         match &opts.gpu {
             None => {
-                // Two batches in flight on the pool: the next one starts as soon as a worker
+                // Two chunks in flight on the pool: the next one starts as soon as a worker
                 // runs out of the current one's cases (rayon's workers take their own work
-                // before the queued batch), so no core waits at a batch's end while the
-                // other finishes its last case or yields to the writer. Each batch's records
-                // are collected on their own, in case order: its parts are the same.
+                // before the queued chunk), so no core waits at a chunk's end while the
+                // other finishes its last case or yields to the writer. Each chunk's records
+                // are collected on their own, in case order: the parts are the same. A stop
+                // lets the batch begun finish (at most a batch of cases) and begins no other.
                 let (design, df) = (&design, df.as_ref());
                 pool.in_place_scope(|scope| {
                     let mut in_flight = std::collections::VecDeque::new();
                     let mut next = pending.iter();
+                    let mut chunks = std::collections::VecDeque::new();
                     loop {
-                        while in_flight.len() < CPU_BATCHES_IN_FLIGHT && !halted() {
-                            let Some(&b) = next.next() else { break };
-                            let ids = batch_ids(b);
+                        while in_flight.len() < CPU_CHUNKS_IN_FLIGHT {
+                            if chunks.is_empty() {
+                                if halted() {
+                                    break;
+                                }
+                                let Some(&b) = next.next() else { break };
+                                chunks = chunks_of(b, batch_ids(b));
+                            }
+                            let Some((b, ids, last)) = chunks.pop_front() else {
+                                break;
+                            };
                             let (done, result) = sync_channel(1);
                             scope.spawn(move |_| {
                                 let computed: Vec<(CaseRecord, f64)> = ids
@@ -1079,13 +1189,13 @@ pub fn run(
                                 // The receiver is gone only if the writer failed.
                                 let _ = done.send(computed);
                             });
-                            in_flight.push_back((b, result));
+                            in_flight.push_back((b, last, result));
                         }
-                        let Some((b, result)) = in_flight.pop_front() else {
+                        let Some((b, last, result)) = in_flight.pop_front() else {
                             break;
                         };
-                        let computed = result.recv().expect("a started batch is computed");
-                        if writer_failed.load(Ordering::SeqCst) || !hand_over(b, computed) {
+                        let computed = result.recv().expect("a started chunk is computed");
+                        if writer_failed.load(Ordering::SeqCst) || !hand_over(b, computed, last) {
                             break;
                         }
                     }
@@ -1099,7 +1209,7 @@ pub fn run(
                     let ids = batch_ids(b);
                     match analyse_batch_gpu(&pool, gpu, sweep, &design, df.as_ref(), &ids) {
                         Ok(c) => {
-                            if !hand_over(b, c) {
+                            if !hand_over(b, c, true) {
                                 break;
                             }
                         }
