@@ -293,28 +293,23 @@ pub fn record_batches(
                 .collect(),
         ));
         for cfg in CONFIGS {
-            let eig = |r: &CaseRecord| {
-                ok(r).and_then(|a| a.eigen.iter().find(|e| e.config == cfg).cloned())
-            };
-            let e: Vec<_> = records.iter().map(eig).collect();
+            let e: Vec<_> = records
+                .iter()
+                .map(|r| ok(r).and_then(|a| a.eigen.iter().find(|e| e.config == cfg)))
+                .collect();
             cols.push(Arc::new(BooleanArray::from(
-                e.iter()
-                    .map(|e| e.as_ref().map(|e| e.stable))
-                    .collect::<Vec<_>>(),
+                e.iter().map(|e| e.map(|e| e.stable)).collect::<Vec<_>>(),
             )));
-            cols.push(f64_col(
-                e.iter().map(|e| e.as_ref().map(|e| e.max_real)).collect(),
-            ));
+            cols.push(f64_col(e.iter().map(|e| e.map(|e| e.max_real)).collect()));
             cols.push(f64_col(
                 e.iter()
-                    .map(|e| e.as_ref().map(|e| e.min_zeta).filter(|z| z.is_finite()))
+                    .map(|e| e.map(|e| e.min_zeta).filter(|z| z.is_finite()))
                     .collect(),
             ));
             cols.push(f64_col(
                 e.iter()
                     .map(|e| {
-                        e.as_ref()
-                            .filter(|e| e.min_zeta.is_finite())
+                        e.filter(|e| e.min_zeta.is_finite())
                             .map(|e| e.min_zeta_wn_rad_s)
                     })
                     .collect(),
