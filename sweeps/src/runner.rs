@@ -472,6 +472,9 @@ struct OpenBatch {
     first_case: u64,
     last_case: u64,
     analysis_s: f64,
+    /// The writer's wall and CPU seconds on the chunks before the last.
+    write_s: f64,
+    write_cpu_s: f64,
 }
 
 impl OpenBatch {
@@ -484,6 +487,8 @@ impl OpenBatch {
             first_case: 0,
             last_case: 0,
             analysis_s: 0.0,
+            write_s: 0.0,
+            write_cpu_s: 0.0,
         }
     }
 
@@ -1049,6 +1054,8 @@ pub fn run(
                 let cpu0 = thread_cpu_s();
                 let b = chunk.batch;
                 if open.as_ref().is_none_or(|o| o.batch != b) {
+                    // Chunks come in case order, a batch's last before the next batch's first.
+                    debug_assert!(open.is_none(), "batch {b} began before the last one ended");
                     match results::BatchParts::new(&params, domain) {
                         Ok(parts) => open = Some(OpenBatch::new(b, parts)),
                         Err(e) => return Err(fail(e)),
@@ -1060,16 +1067,14 @@ pub fn run(
                 }
                 drop(chunk.records);
                 if !chunk.last {
-                    let dt = t0.elapsed().as_secs_f64();
-                    write_s += dt;
-                    m.timings.write_s += dt;
-                    let cpu = thread_cpu_s() - cpu0;
-                    write_cpu_s += cpu;
-                    m.timings.write_cpu_s += cpu;
+                    // Counted with the batch, when it is committed.
+                    o.write_s += t0.elapsed().as_secs_f64();
+                    o.write_cpu_s += thread_cpu_s() - cpu0;
                     continue;
                 }
                 let o = open.take().expect("opened above");
                 let (cases, failed, analysis_s) = (o.cases, o.failed, o.analysis_s);
+                let (appending_s, appending_cpu_s) = (o.write_s, o.write_cpu_s);
                 let (first_case, last_case) = (o.first_case, o.last_case);
                 let written = (|| -> io::Result<Vec<manifest::PartFile>> {
                     same_directory(&out, identity)?;
@@ -1105,7 +1110,7 @@ pub fn run(
                 m.cases_failed += failed;
                 computed += cases;
                 m.timings.analysis_s += analysis_s;
-                let dt = t0.elapsed().as_secs_f64();
+                let dt = appending_s + t0.elapsed().as_secs_f64();
                 write_s += dt;
                 m.timings.write_s += dt;
                 m.timings.wall_s += last_update.elapsed().as_secs_f64();
@@ -1123,7 +1128,7 @@ pub fn run(
                 let dt = t1.elapsed().as_secs_f64();
                 write_s += dt;
                 m.timings.write_s += dt;
-                let cpu = thread_cpu_s() - cpu0;
+                let cpu = appending_cpu_s + thread_cpu_s() - cpu0;
                 write_cpu_s += cpu;
                 m.timings.write_cpu_s += cpu;
                 progress.advance(cases, failed);
