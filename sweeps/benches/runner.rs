@@ -36,17 +36,7 @@ scale = { from = 0.7, to = 1.3 }
 fn runner(c: &mut Criterion) {
     let sweep = Sweep::load("bench.toml", SPEC).unwrap();
     let d = design(sweep.plan.base_vehicle()).unwrap();
-    let records: Vec<CaseRecord> = (0..64)
-        .map(|k| {
-            let v = sweep.plan.vehicle(k);
-            let o = sweep.analysis_options(&v);
-            CaseRecord {
-                case_id: k,
-                values: sweep.plan.values(k),
-                outcome: Ok(analyze_case_with_df(&v, &d, &o, None).unwrap()),
-            }
-        })
-        .collect();
+    let records: Vec<CaseRecord> = (0..64).map(|k| sweep.record_without_df(&d, k)).collect();
     let params = sweep.param_names();
     let dir = std::env::temp_dir().join(format!("disperse-bench-runner-{}", std::process::id()));
     let mut g = c.benchmark_group("runner");

@@ -1,7 +1,6 @@
 //! Builds and encodes the five Parquet parts of one batch of 256 rigid cases of the built-in
 //! dispersions, N times (`encode_parts [N]`): the writer's encoding work without the files,
 //! for profiling (`valgrind --tool=callgrind`, the difference of two N).
-use disperse_engine::analysis::analyze_case_with_df;
 use disperse_reports::results::{BatchParts, CaseRecord};
 use disperse_sweeps::runner::{DEFAULT_SPEC, DEFAULT_SPEC_NAME};
 use disperse_sweeps::{Model, Spec, Sweep};
@@ -19,17 +18,7 @@ fn main() {
         .retain(|p| disperse_sweeps::params::rigid_ignores(p.path.as_str()).is_none());
     let sweep = Sweep::from_spec(DEFAULT_SPEC_NAME, DEFAULT_SPEC, spec).unwrap();
     let d = disperse_engine::control::design(sweep.plan.base_vehicle()).unwrap();
-    let records: Vec<CaseRecord> = (0..256)
-        .map(|k| {
-            let v = sweep.plan.vehicle(k);
-            let o = sweep.analysis_options(&v);
-            CaseRecord {
-                case_id: k,
-                values: sweep.plan.values(k),
-                outcome: Ok(analyze_case_with_df(&v, &d, &o, None).unwrap()),
-            }
-        })
-        .collect();
+    let records: Vec<CaseRecord> = (0..256).map(|k| sweep.record_without_df(&d, k)).collect();
     let params = sweep.param_names();
     let t = std::time::Instant::now();
     let mut bytes = 0;

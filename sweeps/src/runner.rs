@@ -194,6 +194,13 @@ impl Sweep {
         }
     }
 
+    /// Case `k` as the runner hands it to the writer, analysed without the
+    /// describing-function check whatever the spec says (a run builds the check's tables once
+    /// for all its cases); for benchmarks of the writer.
+    pub fn record_without_df(&self, design: &Design, k: u64) -> CaseRecord {
+        analyse_case(self, design, None, k).0
+    }
+
     /// Column names of the swept parameters (their paths).
     pub fn param_names(&self) -> Vec<String> {
         self.spec
