@@ -1174,7 +1174,7 @@ pub fn run(
                 // before the queued chunk), so no core waits at a chunk's end while the
                 // other finishes its last case or yields to the writer. Each chunk's records
                 // are collected on their own, in case order: the parts are the same. A stop
-                // lets the batch begun finish (at most a batch of cases) and begins no other.
+                // lets the batches begun finish (two at most) and begins no other.
                 let (design, df) = (&design, df.as_ref());
                 pool.in_place_scope(|scope| {
                     let mut in_flight = std::collections::VecDeque::new();
